@@ -1,0 +1,398 @@
+"""The SCOUT bus: Zenoh session configuration and a ``Node`` that gives each service typed, guarded pub/sub.
+
+A ``Node`` owns one Zenoh session and closes it on exit (a session left open with callbacks hangs the process at
+interpreter exit). It declares the service's liveliness token ``scout/<robot>/alive/<service>``, turns
+SIGTERM/SIGINT into ``node.stopping``, and wraps every subscriber and queryable so that a payload that is too big
+or fails to decode is logged with its key and reason, counted, and dropped: nothing raised by bad input or by a
+handler ever escapes into Zenoh's threads.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any, Generic, Literal, TypeVar
+
+import zenoh
+
+from common import keys as K
+from common.log import kv
+from common.messages import DecodeError, Message, ServiceStats, decode, encode
+
+M = TypeVar("M", bound=Message)
+log = logging.getLogger("scout.bus")
+
+_ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
+
+
+@dataclass(kw_only=True)
+class BusConfig:
+    """How a service joins the bus. Environment: ``SCOUT_BUS__<FIELD>`` (see ``common.config``)."""
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    robot: str = "robot0"
+    namespace: str = ""  # Zenoh namespace: isolates test runs or fleets sharing a router
+    multicast_scouting: bool = False
+    shared_memory: bool = True
+    lease_ms: int = 0  # liveliness lease; 0 keeps Zenoh's default
+    open_timeout_s: float = 15.0  # how long to retry opening a client session while the router comes up
+    tls_root_ca: str = ""
+    tls_cert: str = ""
+    tls_key: str = ""
+    mtls: bool = False
+    user: str = ""
+    password: str = ""
+    auth_dictionary_file: str = ""  # router side of user/password authentication
+    access_control_file: str = ""  # router side: JSON/JSON5 file with Zenoh's access_control section
+    extra: dict[str, Any] = field(default_factory=dict)  # raw Zenoh config keys, for what is not covered here
+
+    def __post_init__(self) -> None:
+        K.full_key(self.robot, "x")  # validates the robot name
+        for ep in [*self.listen, *self.connect]:
+            proto, sep, addr = ep.partition("/")
+            if not sep or proto not in _ENDPOINT_PROTOCOLS or not addr:
+                raise ValueError(f"bad endpoint {ep!r}: expected PROTO/ADDRESS with PROTO in {_ENDPOINT_PROTOCOLS}")
+        if bool(self.tls_cert) != bool(self.tls_key):
+            raise ValueError("tls_cert and tls_key must be given together")
+        if bool(self.user) != bool(self.password):
+            raise ValueError("user and password must be given together")
+        if self.open_timeout_s < 0:
+            raise ValueError("open_timeout_s must be >= 0")
+
+    def zenoh_config(self) -> zenoh.Config:
+        """The ``zenoh.Config`` this bus configuration stands for."""
+        conf = zenoh.Config()
+
+        def put(key: str, value: Any) -> None:
+            conf.insert_json5(key, json.dumps(value))
+
+        put("mode", self.mode)
+        if self.listen:
+            put("listen/endpoints", self.listen)
+        if self.connect:
+            put("connect/endpoints", self.connect)
+        if self.namespace:
+            put("namespace", self.namespace)
+        put("scouting/multicast/enabled", self.multicast_scouting)
+        put("transport/shared_memory/enabled", self.shared_memory)
+        if self.lease_ms > 0:
+            put("transport/link/tx/lease", self.lease_ms)
+            put("transport/link/tx/keep_alive", 4)
+        if self.tls_root_ca:
+            put("transport/link/tls/root_ca_certificate", self.tls_root_ca)
+        if self.tls_cert:
+            side = "listen" if self.mode == "router" or self.listen else "connect"
+            put(f"transport/link/tls/{side}_certificate", self.tls_cert)
+            put(f"transport/link/tls/{side}_private_key", self.tls_key)
+            if self.mode != "router" and self.listen and self.connect:
+                put("transport/link/tls/connect_certificate", self.tls_cert)
+                put("transport/link/tls/connect_private_key", self.tls_key)
+        if self.mtls:
+            put("transport/link/tls/enable_mtls", True)
+        if self.user:
+            put("transport/auth/usrpwd/user", self.user)
+            put("transport/auth/usrpwd/password", self.password)
+        if self.auth_dictionary_file:
+            put("transport/auth/usrpwd/dictionary_file", self.auth_dictionary_file)
+        if self.access_control_file:
+            from common.config import read_file
+
+            put("access_control", read_file(self.access_control_file))
+        for key, value in self.extra.items():
+            put(key, value)
+        return conf
+
+
+def open_session(bus: BusConfig) -> zenoh.Session:
+    """Open a Zenoh session, retrying a client's connection until ``open_timeout_s`` (the router may start later)."""
+    deadline = time.monotonic() + bus.open_timeout_s
+    delay_s = 0.1
+    while True:
+        try:
+            return zenoh.open(bus.zenoh_config())
+        except zenoh.ZError as exc:
+            if bus.mode != "client" or time.monotonic() + delay_s > deadline:
+                raise ConnectionError(f"cannot open a Zenoh {bus.mode} session ({bus.connect or bus.listen}): {exc}")
+            log.info("router not reachable yet, retrying", extra=kv(connect=bus.connect, delay_s=delay_s))
+            time.sleep(delay_s)
+            delay_s = min(delay_s * 2, 2.0)
+
+
+class Mailbox(Generic[M]):
+    """A one-slot, newest-wins queue between a subscriber callback and a worker thread; counts overwritten items."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._item: M | None = None
+        self.received = 0
+        self.dropped = 0
+
+    def put(self, item: M) -> None:
+        with self._cond:
+            if self._item is not None:
+                self.dropped += 1
+            self._item = item
+            self.received += 1
+            self._cond.notify_all()
+
+    def get(self, timeout_s: float) -> M | None:
+        """Take the newest item, waiting up to ``timeout_s``; None when nothing arrived."""
+        with self._cond:
+            if self._item is None:
+                self._cond.wait(timeout_s)
+            item, self._item = self._item, None
+            return item
+
+
+class TypedPublisher(Generic[M]):
+    """Publisher of one message type on one key."""
+
+    def __init__(self, node: Node, key: str, msg_type: type[M], pub: zenoh.Publisher) -> None:
+        self._node, self.key, self.msg_type, self._pub = node, key, msg_type, pub
+
+    def put(self, msg: M) -> None:
+        if not isinstance(msg, self.msg_type):
+            raise TypeError(f"{self.key} carries {self.msg_type.__name__}, not {type(msg).__name__}")
+        self._pub.put(encode(msg))
+        self._node.count(f"tx.{self.key}")
+
+    @property
+    def has_subscribers(self) -> bool:
+        return bool(self._pub.matching_status.matching)
+
+
+class Node:
+    """A service on the bus. Use as ``with Node("graph", bus) as node: ...; node.spin()``."""
+
+    def __init__(self, service: str, bus: BusConfig, *, handle_signals: bool = True) -> None:
+        self.service = service
+        self.bus = bus
+        self.stopping = threading.Event()
+        self.counters: Counter[str] = Counter()
+        self._lock = threading.Lock()
+        self._session: zenoh.Session | None = None
+        self._entities: list[Any] = []
+        self._handle_signals = handle_signals
+        self._started = time.monotonic()
+        self.log = logging.getLogger(f"scout.{service}")
+
+    # -- lifecycle ------------------------------------------------------------------------------------------------
+    def __enter__(self) -> Node:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        if self._handle_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, self._on_signal)
+        self._session = open_session(self.bus)
+        self._entities.append(self.session.liveliness().declare_token(K.alive_key(self.bus.robot, self.service)))
+        self._entities.append(self.session.declare_queryable(K.diag_key(self.bus.robot, self.service), self._on_diag))
+        self.log.info("service up", extra=kv(robot=self.bus.robot, mode=self.bus.mode, connect=self.bus.connect,
+                                              listen=self.bus.listen, namespace=self.bus.namespace))
+
+    def close(self) -> None:
+        """Undeclare everything and close the session; safe to call twice."""
+        self.stopping.set()
+        session, self._session = self._session, None
+        if session is None:
+            return
+        for ent in reversed(self._entities):
+            try:
+                ent.undeclare()
+            except zenoh.ZError as exc:  # already gone with a closing session: nothing left to release
+                self.log.debug("undeclare failed", extra=kv(error=str(exc)))
+        self._entities.clear()
+        session.close()
+        self.log.info("service down", extra=kv(counters=dict(self.counters)))
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.log.info("signal received, stopping", extra=kv(signal=signal.Signals(signum).name))
+        self.stopping.set()
+
+    def spin(self, *, tick: Callable[[], None] | None = None, period_s: float = 0.1) -> None:
+        """Block until stopped (SIGTERM/SIGINT or ``stopping.set()``), calling ``tick`` every ``period_s``."""
+        while not self.stopping.wait(period_s):
+            if tick is not None:
+                self._guarded("tick", tick)
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError(f"{self.service}: bus session is not open")
+        return self._session
+
+    # -- helpers --------------------------------------------------------------------------------------------------
+    def key(self, rel: str) -> str:
+        return K.full_key(self.bus.robot, rel)
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self.counters[name] += n
+
+    def reject(self, key: str, reason: str) -> None:
+        """Log and count one dropped message."""
+        self.count(f"rejected.{key}")
+        self.log.warning("message rejected", extra=kv(key=key, reason=reason))
+
+    def _guarded(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
+        # The one place where any exception from service code is caught: it must never reach Zenoh's threads or
+        # kill the service loop. It is logged with its traceback and counted, never swallowed silently.
+        try:
+            return fn(*args)
+        except Exception:
+            self.count(f"errors.{what}")
+            self.log.exception("handler failed", extra=kv(where=what))
+            return None
+
+    def _decode(self, key: str, msg_type: type[M], payload: bytes, max_bytes: int) -> M | None:
+        if len(payload) > max_bytes:
+            self.reject(key, f"payload of {len(payload)} bytes exceeds the {max_bytes}-byte limit")
+            return None
+        try:
+            return decode(msg_type, payload)
+        except DecodeError as exc:
+            self.reject(key, exc.reason)
+            return None
+
+    # -- pub/sub --------------------------------------------------------------------------------------------------
+    def publisher(self, rel: str, *, block: bool = False) -> TypedPublisher[Any]:
+        """Typed publisher on ``scout/<robot>/<rel>``. ``block=True`` for frames: big fragmented messages are lost
+        under the default DROP congestion control."""
+        spec = K.KEYS[rel]
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        pub = self.session.declare_publisher(self.key(rel), congestion_control=cc)
+        self._entities.append(pub)
+        return TypedPublisher(self, rel, spec.message, pub)
+
+    def subscribe(self, rel: str, callback: Callable[[Any], None]) -> None:
+        """Call ``callback(msg)`` on Zenoh's thread for every valid message on ``rel`` (keep it short)."""
+        spec = K.KEYS[rel]
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            self.count(f"rx.{rel}")
+            msg = self._decode(rel, spec.message, sample.payload.to_bytes(), spec.max_bytes)
+            if msg is not None:
+                self._guarded(f"sub.{rel}", callback, msg)
+
+        self._entities.append(self.session.declare_subscriber(self.key(rel), on_sample))
+
+    def subscribe_latest(self, rel: str) -> Mailbox[Any]:
+        """Subscribe into a newest-wins ``Mailbox`` for a worker thread; overwritten messages are counted."""
+        box: Mailbox[Any] = Mailbox()
+
+        def put(msg: Any) -> None:
+            before = box.dropped
+            box.put(msg)
+            if box.dropped != before:
+                self.count(f"dropped.{rel}")
+
+        self.subscribe(rel, put)
+        return box
+
+    def queryable(self, rel: str, handler: Callable[[Any], Message | None]) -> None:
+        """Answer queries on ``rel``; ``handler(request_or_None)`` returns the reply message, or None if unavailable."""
+        spec = K.KEYS[rel]
+
+        def on_query(query: zenoh.Query) -> None:
+            self.count(f"query.{rel}")
+            request = None
+            if spec.request is not None:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                request = self._decode(rel, spec.request, payload, spec.max_bytes)
+                if request is None:
+                    query.reply_err("bad request")
+                    return
+            reply = self._guarded(f"query.{rel}", handler, request)
+            if reply is None:
+                query.reply_err("unavailable")
+            else:
+                query.reply(query.key_expr, encode(reply))
+
+        self._entities.append(self.session.declare_queryable(self.key(rel), on_query))
+
+    def get(self, rel: str, *, timeout_s: float, request: Message | None = None) -> Any:
+        """Query ``rel`` and return the first valid reply, or None (logged) on timeout, error or no queryable."""
+        spec = K.KEYS[rel]
+        payload = encode(request) if request is not None else None
+        deadline = time.monotonic() + timeout_s
+        while True:
+            answered = False
+            remaining = max(0.05, deadline - time.monotonic())
+            for reply in self.session.get(self.key(rel), payload=payload, timeout=remaining):
+                answered = True
+                if reply.ok is None:
+                    err = reply.err.payload.to_string() if reply.err is not None else "?"
+                    self.log.info("query got an error reply", extra=kv(key=rel, error=err))
+                    continue
+                msg = self._decode(rel, spec.message, reply.ok.payload.to_bytes(), spec.max_bytes)
+                if msg is not None:
+                    return msg
+            # No replier at all: a session that has just joined may not know the route yet, so retry until the
+            # deadline. A replier that answered with an error is final.
+            if answered or time.monotonic() + 0.1 >= deadline or self.stopping.is_set():
+                break
+            time.sleep(0.1)
+        self.log.info("query returned nothing", extra=kv(key=rel, timeout_s=timeout_s))
+        return None
+
+    # -- liveliness -----------------------------------------------------------------------------------------------
+    def alive_services(self, *, timeout_s: float = 1.0) -> set[str]:
+        """Services whose liveliness token is present now."""
+        prefix = K.alive_key(self.bus.robot, "")
+        found: set[str] = set()
+        for reply in self.session.liveliness().get(K.alive_key(self.bus.robot, "*"), timeout=timeout_s):
+            if reply.ok is not None:
+                found.add(str(reply.ok.key_expr)[len(prefix):])
+        return found
+
+    def watch_alive(self, callback: Callable[[str, bool], None]) -> None:
+        """Call ``callback(service, alive)`` when a token appears or disappears (present ones are reported first)."""
+        prefix = K.alive_key(self.bus.robot, "")
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr)[len(prefix):]
+            self._guarded("liveliness", callback, name, sample.kind == zenoh.SampleKind.PUT)
+
+        self._entities.append(
+            self.session.liveliness().declare_subscriber(K.alive_key(self.bus.robot, "*"), on_sample, history=True)
+        )
+
+    def wait_for_services(self, services: Iterable[str], *, timeout_s: float) -> set[str]:
+        """Wait until every named service is alive; returns the ones still missing at the deadline."""
+        wanted = set(services)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            missing = wanted - self.alive_services(timeout_s=0.5)
+            if not missing or time.monotonic() >= deadline or self.stopping.is_set():
+                return missing
+            self.stopping.wait(0.1)
+
+    def stats(self) -> ServiceStats:
+        with self._lock:
+            counters = dict(self.counters)
+        return ServiceStats(service=self.service, uptime_s=time.monotonic() - self._started, counters=counters)
+
+    def _on_diag(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, encode(self.stats()))
+
+    def get_stats(self, service: str, *, timeout_s: float = 2.0) -> ServiceStats | None:
+        """Counters of another service (None when it does not answer in time)."""
+        for reply in self.session.get(K.diag_key(self.bus.robot, service), timeout=timeout_s):
+            if reply.ok is not None:
+                try:
+                    return decode(ServiceStats, reply.ok.payload.to_bytes())
+                except DecodeError as exc:
+                    self.reject(f"diag/{service}", exc.reason)
+        return None

@@ -1,0 +1,674 @@
+"""Every message SCOUT services exchange, and its MessagePack wire format.
+
+Wire format (schema version ``SCHEMA_VERSION``): a msgpack map with ``schema`` (int), ``type`` (str) and one entry
+per dataclass field. Nested messages are maps, lists are arrays, and numpy arrays are maps
+``{"dtype": str, "shape": [int, ...], "data": bin}`` holding the raw C-order bytes. No pickle and no msgpack
+extension types are used or accepted.
+
+``decode`` checks everything a subscriber must not trust: the schema version, the type tag, every field's type,
+every array's dtype, shape, byte length and finiteness, and each message's own cross-field rules (``_check``).
+It raises ``DecodeError`` with the offending field path; it never returns a half-valid message.
+Decoded arrays are read-only views of the payload (``np.frombuffer``): copy before writing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, TypeVar, Union, get_args, get_origin
+
+import msgpack
+import numpy as np
+
+from common.geometry import PinholeIntrinsics, is_rigid
+
+SCHEMA_VERSION = 1
+
+#: Upper bound on one decoded array; a bigger declared size is refused before any allocation.
+MAX_ARRAY_BYTES = 64 * 1024 * 1024
+MAX_STR_LEN = 64 * 1024
+MAX_LIST_LEN = 100_000
+
+ALLOWED_DTYPES = frozenset({"bool", "uint8", "uint16", "int8", "int32", "int64", "float32", "float64"})
+
+RELATIONS = ("on", "inside", "belong", "next_to")
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message; ``reason`` says why in one line."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """What a numpy field may hold: dtypes, shape (None = any length), finiteness and a lower bound."""
+
+    dtypes: tuple[str, ...]
+    shape: tuple[int | None, ...]
+    finite: bool = True
+    min_value: float | None = None
+
+
+def array_field(
+    dtypes: str | tuple[str, ...],
+    shape: tuple[int | None, ...],
+    *,
+    finite: bool = True,
+    min_value: float | None = None,
+    optional: bool = False,
+) -> Any:
+    """Declare a numpy-array dataclass field with its validation spec."""
+    spec = ArraySpec((dtypes,) if isinstance(dtypes, str) else dtypes, shape, finite, min_value)
+    if optional:
+        return field(default=None, metadata={"array": spec})
+    return field(metadata={"array": spec})
+
+
+class Message:
+    """Base of every top-level message: a frozen, keyword-only dataclass with a ``TYPE`` tag."""
+
+    TYPE: ClassVar[str] = ""
+
+    def _check(self) -> None:
+        """Cross-field rules; raise ``DecodeError`` on violation. Overridden per message."""
+
+
+M = TypeVar("M")
+
+# ---------------------------------------------------------------------------------------------------------------
+# Encoding
+
+
+def _to_wire(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        arr = np.ascontiguousarray(value)
+        return {"dtype": arr.dtype.name, "shape": list(arr.shape), "data": memoryview(arr).cast("B")}
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _to_wire(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, (list, tuple)):
+        return [_to_wire(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _to_wire(v) for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def encode(msg: Message) -> bytes:
+    """Serialise a message to MessagePack bytes (validating it first, so senders fail loudly)."""
+    validate(msg)
+    wire = _to_wire(msg)
+    wire["schema"] = SCHEMA_VERSION
+    wire["type"] = type(msg).TYPE
+    return msgpack.packb(wire, use_bin_type=True)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Decoding and validation
+
+
+def _refuse_ext(code: int, data: bytes) -> Any:
+    raise DecodeError(f"msgpack extension type {code} is not accepted")
+
+
+def _check_array(arr: np.ndarray, spec: ArraySpec, path: str) -> None:
+    if arr.dtype.name not in spec.dtypes:
+        raise DecodeError(f"{path}: dtype {arr.dtype.name} not in {list(spec.dtypes)}")
+    if arr.ndim != len(spec.shape):
+        raise DecodeError(f"{path}: expected {len(spec.shape)} dimensions, got shape {arr.shape}")
+    for axis, (got, want) in enumerate(zip(arr.shape, spec.shape, strict=True)):
+        if want is not None and got != want:
+            raise DecodeError(f"{path}: axis {axis} has size {got}, expected {want}")
+    if arr.dtype.kind == "f":
+        if spec.finite and arr.size and not np.isfinite(arr).all():
+            raise DecodeError(f"{path}: contains NaN or infinite values")
+    if spec.min_value is not None and arr.size and arr.dtype.kind in "fiu" and arr.min() < spec.min_value:
+        raise DecodeError(f"{path}: values below {spec.min_value}")
+
+
+def _array_from_wire(raw: Any, spec: ArraySpec, path: str) -> np.ndarray:
+    if not isinstance(raw, dict) or set(raw) != {"dtype", "shape", "data"}:
+        raise DecodeError(f"{path}: expected an array map with dtype, shape and data")
+    dtype_name, shape, data = raw["dtype"], raw["shape"], raw["data"]
+    if not isinstance(dtype_name, str) or dtype_name not in ALLOWED_DTYPES:
+        raise DecodeError(f"{path}: dtype {dtype_name!r} is not allowed")
+    if not isinstance(shape, list) or not all(type(s) is int and s >= 0 for s in shape) or len(shape) > 8:
+        raise DecodeError(f"{path}: shape must be a list of non-negative ints, got {shape!r}")
+    if not isinstance(data, bytes):
+        raise DecodeError(f"{path}: data must be binary")
+    dtype = np.dtype(dtype_name)
+    count = math.prod(shape)
+    nbytes = count * dtype.itemsize
+    if nbytes > MAX_ARRAY_BYTES:
+        raise DecodeError(f"{path}: declared size {nbytes} bytes exceeds the limit of {MAX_ARRAY_BYTES}")
+    if len(data) != nbytes:
+        raise DecodeError(f"{path}: shape {shape} of {dtype_name} needs {nbytes} bytes, got {len(data)}")
+    arr = np.frombuffer(data, dtype=dtype).reshape(shape)
+    _check_array(arr, spec, path)
+    return arr
+
+
+def _is_optional(tp: Any) -> tuple[bool, Any]:
+    origin = get_origin(tp)
+    if origin in (Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if len(args) == 1 and len(get_args(tp)) == 2:
+            return True, args[0]
+    return False, tp
+
+
+def _value_from_wire(raw: Any, tp: Any, meta: dict[str, Any], path: str) -> Any:
+    optional, tp = _is_optional(tp)
+    if raw is None:
+        if optional:
+            return None
+        raise DecodeError(f"{path}: must not be null")
+    if "array" in meta:
+        return _array_from_wire(raw, meta["array"], path)
+    if tp is bool:
+        if type(raw) is not bool:
+            raise DecodeError(f"{path}: expected bool, got {type(raw).__name__}")
+        return raw
+    if tp is int:
+        if type(raw) is not int:
+            raise DecodeError(f"{path}: expected int, got {type(raw).__name__}")
+        return raw
+    if tp is float:
+        if type(raw) not in (int, float):
+            raise DecodeError(f"{path}: expected a number, got {type(raw).__name__}")
+        value = float(raw)
+        if not math.isfinite(value):
+            raise DecodeError(f"{path}: must be finite, got {value}")
+        return value
+    if tp is str:
+        if not isinstance(raw, str):
+            raise DecodeError(f"{path}: expected str, got {type(raw).__name__}")
+        if len(raw) > MAX_STR_LEN:
+            raise DecodeError(f"{path}: string longer than {MAX_STR_LEN}")
+        return raw
+    origin = get_origin(tp)
+    if origin is list:
+        (item_tp,) = get_args(tp)
+        if not isinstance(raw, list):
+            raise DecodeError(f"{path}: expected a list, got {type(raw).__name__}")
+        if len(raw) > MAX_LIST_LEN:
+            raise DecodeError(f"{path}: list longer than {MAX_LIST_LEN}")
+        return [_value_from_wire(v, item_tp, {}, f"{path}[{i}]") for i, v in enumerate(raw)]
+    if origin is dict:
+        key_tp, val_tp = get_args(tp)
+        if not isinstance(raw, dict):
+            raise DecodeError(f"{path}: expected a map, got {type(raw).__name__}")
+        return {
+            _value_from_wire(k, key_tp, {}, f"{path}.<key>"): _value_from_wire(v, val_tp, {}, f"{path}.{k}")
+            for k, v in raw.items()
+        }
+    if dataclasses.is_dataclass(tp):
+        return _dataclass_from_wire(raw, tp, path)
+    raise TypeError(f"{path}: unsupported field type {tp!r} in message definition")
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    if cls not in _HINTS:
+        _HINTS[cls] = typing.get_type_hints(cls)
+    return _HINTS[cls]
+
+
+def _dataclass_from_wire(raw: Any, cls: type[M], path: str) -> M:
+    if not isinstance(raw, dict):
+        raise DecodeError(f"{path or cls.__name__}: expected a map, got {type(raw).__name__}")
+    hints = _hints(cls)
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        sub = f"{path}.{f.name}" if path else f.name
+        if f.name not in raw:
+            if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
+                continue
+            raise DecodeError(f"{sub}: missing")
+        kwargs[f.name] = _value_from_wire(raw[f.name], hints[f.name], dict(f.metadata), sub)
+    try:
+        obj = cls(**kwargs)
+    except (TypeError, ValueError) as exc:  # __post_init__ of nested types (e.g. PinholeIntrinsics)
+        raise DecodeError(f"{path or cls.__name__}: {exc}") from exc
+    return obj
+
+
+def validate(msg: Any, path: str = "") -> None:
+    """Run array specs and ``_check`` rules on a message built in code (decode does the same on the wire)."""
+    for f in dataclasses.fields(msg):
+        value = getattr(msg, f.name)
+        sub = f"{path}.{f.name}" if path else f.name
+        if "array" in f.metadata and value is not None:
+            if not isinstance(value, np.ndarray):
+                raise DecodeError(f"{sub}: expected a numpy array, got {type(value).__name__}")
+            _check_array(value, f.metadata["array"], sub)
+        elif dataclasses.is_dataclass(value):
+            validate(value, sub)
+        elif isinstance(value, list):
+            for i, item in enumerate(value):
+                if dataclasses.is_dataclass(item):
+                    validate(item, f"{sub}[{i}]")
+    if isinstance(msg, Message) or hasattr(msg, "_check"):
+        msg._check()
+
+
+def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
+    """Parse and validate a payload as ``cls``; raises ``DecodeError`` with a one-line reason."""
+    try:
+        raw = msgpack.unpackb(
+            bytes(payload),
+            raw=False,
+            ext_hook=_refuse_ext,
+            strict_map_key=True,
+            max_str_len=MAX_STR_LEN,
+            max_bin_len=MAX_ARRAY_BYTES,
+            max_array_len=MAX_LIST_LEN,
+            max_map_len=MAX_LIST_LEN,
+        )
+    except DecodeError:
+        raise
+    except (msgpack.exceptions.ExtraData, msgpack.exceptions.UnpackException, ValueError, TypeError) as exc:
+        raise DecodeError(f"not valid msgpack: {type(exc).__name__}: {exc}") from exc
+    if not isinstance(raw, dict):
+        raise DecodeError(f"top level must be a map, got {type(raw).__name__}")
+    schema = raw.get("schema")
+    if schema != SCHEMA_VERSION:
+        raise DecodeError(
+            f"schema version {schema!r} is not supported (this build reads version {SCHEMA_VERSION}); "
+            "run the same SCOUT release on every service"
+        )
+    tag = raw.get("type")
+    if tag != cls.TYPE:  # type: ignore[attr-defined]
+        raise DecodeError(f"expected message type {cls.TYPE!r}, got {tag!r}")  # type: ignore[attr-defined]
+    msg = _dataclass_from_wire(raw, cls, "")
+    validate(msg)
+    return msg
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Message definitions
+
+
+@dataclass(frozen=True, kw_only=True)
+class BasePose:
+    """Planar robot base pose in the world frame."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class Frame(Message):
+    """``sim/frame``: one posed RGB-D image. ``segmentation`` (object id per pixel, -1 = none) is privileged."""
+
+    TYPE: ClassVar[str] = "sim.frame"
+    frame_id: int
+    goal_id: int
+    stamp_s: float
+    T_world_cam: np.ndarray = array_field("float64", (4, 4))
+    intrinsics: PinholeIntrinsics
+    rgb: np.ndarray = array_field("uint8", (None, None, 3))
+    depth: np.ndarray = array_field("float32", (None, None), min_value=0.0)
+    segmentation: np.ndarray | None = array_field("int32", (None, None), optional=True)
+
+    def _check(self) -> None:
+        h, w = self.intrinsics.height, self.intrinsics.width
+        if self.rgb.shape[:2] != (h, w) or self.depth.shape != (h, w):
+            raise DecodeError(f"rgb {self.rgb.shape} / depth {self.depth.shape} do not match intrinsics {h}x{w}")
+        if self.segmentation is not None and self.segmentation.shape != (h, w):
+            raise DecodeError(f"segmentation {self.segmentation.shape} does not match intrinsics {h}x{w}")
+        if not is_rigid(self.T_world_cam):
+            raise DecodeError("T_world_cam is not a rigid transform")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Goal(Message):
+    """``planner/goal``: the next viewpoint and why it was chosen."""
+
+    TYPE: ClassVar[str] = "planner.goal"
+    goal_id: int
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    kind: str = "geometric"  # semantic | geometric | lawnmower | manual
+    reason: str = ""
+    scores: dict[str, float] = field(default_factory=dict)
+    stamp_s: float = 0.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class GoalResult(Message):
+    """``sim/goal_result``: whether the base reached a goal, and the pose it actually achieved."""
+
+    TYPE: ClassVar[str] = "sim.goal_result"
+    goal_id: int
+    reached: bool
+    reason: str = ""
+    frame_id: int = -1  # the frame rendered at the achieved pose, -1 when none
+    base_pose: BasePose
+    T_world_cam: np.ndarray | None = array_field("float64", (4, 4), optional=True)
+    path_length_m: float = 0.0
+    stamp_s: float = 0.0
+
+    def _check(self) -> None:
+        if self.T_world_cam is not None and not is_rigid(self.T_world_cam):
+            raise DecodeError("T_world_cam is not a rigid transform")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotDescription(Message):
+    """``sim/robot``: the robot's camera and footprint, what a planner needs to predict a view (robot_description)."""
+
+    TYPE: ClassVar[str] = "sim.robot"
+    intrinsics: PinholeIntrinsics
+    camera_height_m: float
+    camera_pitch_rad: float
+    footprint_radius_m: float
+    max_range_m: float
+    start_pose: BasePose
+
+    def _check(self) -> None:
+        if self.footprint_radius_m <= 0 or self.max_range_m <= 0 or self.camera_height_m <= 0:
+            raise DecodeError("footprint_radius_m, max_range_m and camera_height_m must be positive")
+
+
+@dataclass(frozen=True, kw_only=True)
+class OccupancyMap(Message):
+    """``map/occupancy``: prior 2D map, ROS OccupancyGrid semantics.
+
+    ``grid[row, col]`` is the cell whose lower-left corner is at ``origin + (col, row) * resolution``;
+    values are -1 unknown, 0 free, 100 occupied (>= ``occupied_threshold`` counts as occupied).
+    """
+
+    TYPE: ClassVar[str] = "map.occupancy"
+    resolution_m: float
+    origin_x_m: float
+    origin_y_m: float
+    grid: np.ndarray = array_field("int8", (None, None), min_value=-1)
+    occupied_threshold: int = 50
+    stamp_s: float = 0.0
+
+    def _check(self) -> None:
+        if self.resolution_m <= 0:
+            raise DecodeError(f"resolution_m must be positive, got {self.resolution_m}")
+        if self.grid.size == 0:
+            raise DecodeError("grid is empty")
+        if self.grid.size and int(self.grid.max()) > 100:
+            raise DecodeError("grid values must be in [-1, 100]")
+
+
+@dataclass(frozen=True, kw_only=True)
+class GroundTruthObject:
+    object_id: int
+    label: str
+    kind: str = "object"  # object | furniture
+    box_min: np.ndarray = array_field("float64", (3,))
+    box_max: np.ndarray = array_field("float64", (3,))
+    yaw_rad: float = 0.0
+
+    def _check(self) -> None:
+        if np.any(self.box_max < self.box_min):
+            raise DecodeError(f"object {self.object_id}: box_max below box_min")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Relation:
+    """A relation ``subject --relation--> object``; ``next_to`` is undirected."""
+
+    subject: int
+    relation: str
+    object: int
+
+    def _check(self) -> None:
+        if self.relation not in RELATIONS:
+            raise DecodeError(f"relation {self.relation!r} not in {list(RELATIONS)}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class GroundTruth(Message):
+    """``sim/ground_truth``: the scene's objects and relations, for the evaluator only."""
+
+    TYPE: ClassVar[str] = "sim.ground_truth"
+    scenario: str
+    objects: list[GroundTruthObject]
+    relations: list[Relation]
+
+    def _check(self) -> None:
+        ids = {o.object_id for o in self.objects}
+        if len(ids) != len(self.objects):
+            raise DecodeError("duplicate object ids")
+        for r in self.relations:
+            if r.subject not in ids or r.object not in ids:
+                raise DecodeError(f"relation {r.subject}-{r.relation}-{r.object} names an unknown object")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Vocabulary(Message):
+    """``perception/vocabulary``: the label set and the text embedding of each label, from one model."""
+
+    TYPE: ClassVar[str] = "perception.vocabulary"
+    vocabulary_id: str
+    model_id: str
+    labels: list[str]
+    embeddings: np.ndarray = array_field("float32", (None, None))
+
+    def _check(self) -> None:
+        if not self.labels:
+            raise DecodeError("vocabulary is empty")
+        if len(set(self.labels)) != len(self.labels):
+            raise DecodeError("vocabulary labels are not unique")
+        if self.embeddings.shape[0] != len(self.labels):
+            raise DecodeError(f"{self.embeddings.shape[0]} embeddings for {len(self.labels)} labels")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Observation:
+    """One object seen in one frame (the paper's d_j^t).
+
+    ``mask`` is cropped to ``bbox_xyxy`` = (x0, y0, x1, y1), pixel bounds with x1, y1 exclusive.
+    ``points`` are world-frame support points (DBSCAN-denoised). ``label_scores`` follow the vocabulary order.
+    """
+
+    bbox_xyxy: np.ndarray = array_field("int32", (4,), min_value=0)
+    mask: np.ndarray = array_field("bool", (None, None))
+    points: np.ndarray = array_field("float32", (None, 3))
+    f_vis: np.ndarray = array_field("float32", (None,))
+    f_text: np.ndarray = array_field("float32", (None,))
+    label: str
+    confidence: float
+    label_scores: np.ndarray | None = array_field("float32", (None,), optional=True)
+
+    def _check(self) -> None:
+        x0, y0, x1, y1 = (int(v) for v in self.bbox_xyxy)
+        if x1 <= x0 or y1 <= y0:
+            raise DecodeError(f"empty bbox {self.bbox_xyxy.tolist()}")
+        if self.mask.shape != (y1 - y0, x1 - x0):
+            raise DecodeError(f"mask shape {self.mask.shape} does not match bbox size {(y1 - y0, x1 - x0)}")
+        if len(self.points) == 0:
+            raise DecodeError("observation has no support points")
+        if self.f_vis.size == 0 or self.f_text.size == 0:
+            raise DecodeError("empty embedding")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Observations(Message):
+    """``perception/observations``: every object observation of one frame (the paper's D_t)."""
+
+    TYPE: ClassVar[str] = "perception.observations"
+    frame_id: int
+    stamp_s: float
+    backend: str
+    vocabulary_id: str
+    T_world_cam: np.ndarray = array_field("float64", (4, 4))
+    observations: list[Observation]
+    processing_s: float = 0.0
+
+    def _check(self) -> None:
+        if not is_rigid(self.T_world_cam):
+            raise DecodeError("T_world_cam is not a rigid transform")
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraphNode:
+    """One persistent object hypothesis o_i."""
+
+    node_id: int
+    label: str  # argmax of belief
+    center: np.ndarray = array_field("float64", (3,))
+    box_min: np.ndarray = array_field("float64", (3,))
+    box_max: np.ndarray = array_field("float64", (3,))
+    belief: np.ndarray = array_field("float64", (None,), min_value=0.0)
+    entropy: float
+    n_detections: int
+    bearings_rad: np.ndarray = array_field("float64", (None,))
+    last_frame_id: int = -1
+    n_points: int = 0
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraphEdge:
+    source: int
+    target: int
+    relation: str
+
+    def _check(self) -> None:
+        if self.relation not in RELATIONS:
+            raise DecodeError(f"relation {self.relation!r} not in {list(RELATIONS)}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneGraph(Message):
+    """``graph/update`` and ``graph/state``: the scene graph G_t after integrating ``frame_id``."""
+
+    TYPE: ClassVar[str] = "graph.scene_graph"
+    version: int
+    frame_id: int
+    stamp_s: float
+    labels: list[str]
+    nodes: list[GraphNode]
+    edges: list[GraphEdge]
+    frames_integrated: int = 0
+
+    def _check(self) -> None:
+        ids = {n.node_id for n in self.nodes}
+        if len(ids) != len(self.nodes):
+            raise DecodeError("duplicate node ids")
+        for n in self.nodes:
+            if len(n.belief) != len(self.labels):
+                raise DecodeError(f"node {n.node_id}: belief has {len(n.belief)} entries for {len(self.labels)} labels")
+        for e in self.edges:
+            if e.source not in ids or e.target not in ids:
+                raise DecodeError(f"edge {e.source}-{e.relation}-{e.target} names an unknown node")
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraphQuery(Message):
+    """``graph/query`` request: find nodes matching a free-text description."""
+
+    TYPE: ClassVar[str] = "graph.query"
+    text: str
+    top_k: int = 5
+    # Optional text embedding of ``text`` from the perception service's text encoder (same space as the vocabulary).
+    embedding: np.ndarray | None = array_field("float32", (None,), optional=True)
+
+    def _check(self) -> None:
+        if not self.text.strip():
+            raise DecodeError("query text is empty")
+        if not 1 <= self.top_k <= 1000:
+            raise DecodeError(f"top_k must be in [1, 1000], got {self.top_k}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class QueryMatch:
+    node_id: int
+    label: str
+    score: float
+    center: np.ndarray = array_field("float64", (3,))
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraphQueryResult(Message):
+    """``graph/query`` reply."""
+
+    TYPE: ClassVar[str] = "graph.query_result"
+    text: str
+    matches: list[QueryMatch]
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionCommand(Message):
+    """``mission/command``: start or stop a mission on the planner."""
+
+    TYPE: ClassVar[str] = "mission.command"
+    command: str  # start | stop
+    mission_id: str
+    method: str = "scout"  # scout | lawnmower
+    max_observations: int = 50
+    seed: int = 0
+
+    def _check(self) -> None:
+        if self.command not in ("start", "stop"):
+            raise DecodeError(f"command must be start or stop, got {self.command!r}")
+        if self.max_observations < 1:
+            raise DecodeError("max_observations must be >= 1")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionStatus(Message):
+    """``mission/status``: progress of the mission, published every step and once at the end."""
+
+    TYPE: ClassVar[str] = "mission.status"
+    mission_id: str
+    method: str
+    step: int
+    max_steps: int
+    coverage: float
+    mean_entropy: float
+    max_entropy: float
+    n_nodes: int
+    n_edges: int
+    converged: bool
+    done: bool
+    reason: str = ""
+    path_length_m: float = 0.0
+    goal: Goal | None = None  # the goal of this step, with its score terms
+    achieved_pose: BasePose | None = None  # where the robot actually ended up for this step
+    events: list[str] = field(default_factory=list)
+    stamp_s: float = 0.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class ServiceStats(Message):
+    """``diag/<service>`` reply: a service's counters (received, published, rejected per key and reason)."""
+
+    TYPE: ClassVar[str] = "diag.stats"
+    service: str
+    uptime_s: float
+    counters: dict[str, int]
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    ServiceStats,
+    Frame,
+    Goal,
+    GoalResult,
+    RobotDescription,
+    OccupancyMap,
+    GroundTruth,
+    Vocabulary,
+    Observations,
+    SceneGraph,
+    GraphQuery,
+    GraphQueryResult,
+    MissionCommand,
+    MissionStatus,
+)

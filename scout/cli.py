@@ -1,0 +1,219 @@
+"""``scout``: run missions, start the services, inspect the bus.
+
+    scout run --scenario challenging --method scout --perception embedded --seed 0
+    scout up --scenario simple                      # start the services and keep them running (Ctrl-C stops)
+    scout bus echo [KEY ...] | scout bus get KEY | scout bus status
+    scout sim snapshot --scenario challenging --out DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from common import keys as K
+from common.bus import BusConfig, Node
+from common.config import ConfigError, load_config
+from common.log import setup_logging
+from common.messages import GraphQuery, MissionStatus
+
+DEFAULT_PORT = 7447
+
+
+@dataclass(kw_only=True)
+class ToolConfig:
+    """Bus settings of the command-line tools (``SCOUT_BUS__CONNECT`` etc. apply)."""
+
+    bus: BusConfig = field(default_factory=lambda: BusConfig(connect=[f"tcp/127.0.0.1:{DEFAULT_PORT}"]))
+    log_level: str = "WARNING"
+
+
+def _scenario(name_or_path: str) -> tuple[Path, list[str]]:
+    from services.sim.scenario import load_scenario, resolve_scenario_path
+
+    scenario = load_scenario(name_or_path)
+    return resolve_scenario_path(name_or_path), list(scenario.vocabulary)
+
+
+def format_status(st: MissionStatus) -> str:
+    """One terminal line per mission step."""
+    goal = ""
+    if st.goal is not None:
+        goal = f"  {st.goal.kind} goal ({st.goal.x_m:.2f}, {st.goal.y_m:.2f}, {st.goal.yaw_rad:+.2f} rad)"
+    line = (f"step {st.step:>3}/{st.max_steps}  coverage {100 * st.coverage:5.1f}%  entropy mean {st.mean_entropy:.3f}"
+            f" max {st.max_entropy:.3f}  nodes {st.n_nodes:>3} edges {st.n_edges:>3}{goal}")
+    for ev in st.events:
+        line += f"\n    ! {ev}"
+    if st.done:
+        line += f"\n{'converged' if st.converged else 'stopped'}: {st.reason}"
+    return line
+
+
+def _stack_options(args: argparse.Namespace, out_dir: Path) -> Any:
+    from scout.stack import StackOptions
+
+    scenario_path, vocabulary = _scenario(args.scenario)
+    return StackOptions(scenario_path=scenario_path, vocabulary=vocabulary, perception=args.perception,
+                        seed=args.seed, robot=args.robot, namespace=args.namespace, port=args.port,
+                        connect=args.connect, out_dir=out_dir, log_level=args.log_level)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from scout.report import write_mission_outputs
+    from scout.stack import Stack, run_mission
+
+    out_dir = Path(args.out or f"out/{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}-{args.method}")
+    opts = _stack_options(args, out_dir)
+    print(f"scout: {args.method} on {args.scenario} with {args.perception} perception; outputs in {out_dir}")
+    with Stack(opts, on_event=lambda msg: print(f"  [launcher] {msg}", flush=True)) as stack:
+        missing = stack.wait_ready(timeout_s=args.start_timeout)
+        if missing:
+            print(f"scout: services not alive after {args.start_timeout:.0f} s: {sorted(missing)}; "
+                  f"see {out_dir / 'logs'}", file=sys.stderr)
+            return 1
+        print("scout: all services alive; mission starts", flush=True)
+        statuses = run_mission(stack, method=args.method, max_observations=args.max_observations, seed=args.seed,
+                               on_status=lambda st: print(format_status(st), flush=True))
+        if not statuses:
+            print("scout: the planner never reported a mission status", file=sys.stderr)
+            return 1
+        assert stack.node is not None
+        summary = write_mission_outputs(stack.node, out_dir=out_dir, statuses=statuses, method=args.method,
+                                        scenario=args.scenario, perception=args.perception, seed=args.seed)
+    print(json.dumps(summary))
+    return 0 if statuses[-1].done else 1
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from scout.stack import Stack
+
+    out_dir = Path(args.out or "out/up")
+    opts = _stack_options(args, out_dir)
+    with Stack(opts, on_event=lambda msg: print(f"[launcher] {msg}", flush=True)) as stack:
+        missing = stack.wait_ready(timeout_s=args.start_timeout)
+        print("services alive" if not missing else f"not alive yet: {sorted(missing)}", flush=True)
+        assert stack.node is not None
+        stack.node.spin(tick=stack.poll, period_s=0.2)
+    return 0
+
+
+def _tool_node(args: argparse.Namespace) -> Node:
+    overrides: dict[str, Any] = {"bus": {}}
+    if args.connect:
+        overrides["bus"]["connect"] = [args.connect]
+    if args.namespace:
+        overrides["bus"]["namespace"] = args.namespace
+    if args.robot:
+        overrides["bus"]["robot"] = args.robot
+    cfg = load_config(ToolConfig, overrides=overrides)
+    setup_logging("scout-bus", level=cfg.log_level)
+    return Node("bus-tool", cfg.bus)
+
+
+def cmd_bus(args: argparse.Namespace) -> int:
+    from scout.bustools import digest, echo, pubsub_keys, status, summarize
+
+    with _tool_node(args) as node:
+        if args.bus_cmd == "echo":
+            keys = args.keys or pubsub_keys()
+            unknown = [k for k in keys if k not in K.KEYS or K.KEYS[k].queryable]
+            if unknown:
+                print(f"unknown or queryable keys {unknown}; published keys are {pubsub_keys()}", file=sys.stderr)
+                return 2
+            echo(node, keys, count=args.count, timeout_s=args.timeout)
+        elif args.bus_cmd == "get":
+            if args.key not in K.KEYS or not K.KEYS[args.key].queryable:
+                print(f"{args.key!r} is not a queryable key", file=sys.stderr)
+                return 2
+            request = None
+            if K.KEYS[args.key].request is GraphQuery:
+                if not args.text:
+                    print(f"{args.key} needs --text", file=sys.stderr)
+                    return 2
+                request = GraphQuery(text=args.text, top_k=args.top_k)
+            reply = node.get(args.key, timeout_s=args.timeout or 5.0, request=request)
+            if reply is None:
+                print(f"no reply on {args.key}", file=sys.stderr)
+                return 1
+            print(json.dumps({"key": args.key, "type": reply.TYPE, "digest": digest(reply),
+                              "msg": summarize(reply)}, default=str))
+        else:
+            print(json.dumps(status(node), default=str))
+    return 0
+
+
+def cmd_sim(args: argparse.Namespace, rest: list[str]) -> int:
+    from services.sim import snapshot
+
+    return int(snapshot.main(rest) or 0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="scout", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    def stack_args(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--scenario", default="challenging", help="scenario name under scenarios/ or a path")
+        sp.add_argument("--perception", default="embedded", choices=["embedded", "simulated", "openvocab"])
+        sp.add_argument("--seed", type=int, default=0)
+        sp.add_argument("--robot", default="robot0")
+        sp.add_argument("--namespace", default="", help="Zenoh namespace (isolates parallel runs)")
+        sp.add_argument("--port", type=int, default=DEFAULT_PORT, help="loopback port of the hub (0 = any free)")
+        sp.add_argument("--connect", default="", help="use services already running behind this endpoint")
+        sp.add_argument("--out", default="", help="output folder (default out/<time>-<scenario>-<method>)")
+        sp.add_argument("--start-timeout", type=float, default=180.0, help="seconds to wait for the services")
+        sp.add_argument("--log-level", default="INFO")
+
+    run = sub.add_parser("run", help="run one mission")
+    stack_args(run)
+    run.add_argument("--method", default="scout", choices=["scout", "lawnmower"])
+    run.add_argument("--max-observations", type=int, default=50)
+
+    up = sub.add_parser("up", help="start the services and keep them running")
+    stack_args(up)
+
+    bus = sub.add_parser("bus", help="inspect the bus")
+    bus.add_argument("--connect", default="", help=f"endpoint (default tcp/127.0.0.1:{DEFAULT_PORT})")
+    bus.add_argument("--namespace", default="")
+    bus.add_argument("--robot", default="")
+    bsub = bus.add_subparsers(dest="bus_cmd", required=True)
+    echo = bsub.add_parser("echo", help="print messages as JSON lines")
+    echo.add_argument("keys", nargs="*", help="robot-relative keys, e.g. planner/goal (default: all)")
+    echo.add_argument("--count", type=int, default=0, help="stop after N messages")
+    echo.add_argument("--timeout", type=float, default=0, help="stop after S seconds")
+    get = bsub.add_parser("get", help="query a queryable key, e.g. map/occupancy")
+    get.add_argument("key")
+    get.add_argument("--timeout", type=float, default=5.0)
+    get.add_argument("--text", default="", help="query text, for graph/query")
+    get.add_argument("--top-k", type=int, default=5)
+    bsub.add_parser("status", help="alive services and their counters")
+
+    sub.add_parser("sim", help="simulator tools: scout sim snapshot --scenario NAME --out DIR", add_help=False)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["sim"]:
+        return cmd_sim(argparse.Namespace(), argv[1:])
+    args = build_parser().parse_args(argv)
+    if args.cmd in ("run", "up"):
+        setup_logging("scout", level="WARNING")
+    try:
+        if args.cmd == "run":
+            return cmd_run(args)
+        if args.cmd == "up":
+            return cmd_up(args)
+        return cmd_bus(args)
+    except (ConfigError, ValueError, FileNotFoundError) as exc:
+        print(f"scout: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

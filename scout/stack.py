@@ -1,0 +1,173 @@
+"""The running system as the launcher sees it: a hub session, the four service processes, and one mission.
+
+``Stack`` either starts every service on this machine (the launcher's own session is the router they connect to,
+over loopback, multicast scouting off) or joins services that already run elsewhere (``connect=...``, as under
+``docker compose up``). ``run_mission`` starts a mission on the planner and follows its status stream.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common import keys as K
+from common.bus import BusConfig, Node
+from common.log import kv
+from common.messages import MissionCommand, MissionStatus
+from common.testing import free_port
+from scout.launcher import ServiceSpec, Supervisor
+
+log = logging.getLogger("scout.stack")
+
+
+@dataclass(kw_only=True)
+class StackOptions:
+    """What to start: the scenario, the perception backend, and where the bus lives."""
+
+    scenario_path: Path
+    vocabulary: list[str]
+    perception: str = "embedded"
+    seed: int = 0
+    robot: str = "robot0"
+    namespace: str = ""
+    port: int = 0  # 0 = pick a free port on 127.0.0.1
+    connect: str = ""  # join running services at this endpoint instead of starting them
+    out_dir: Path = Path("out")
+    log_level: str = "INFO"
+    publish_segmentation: bool = False
+    services: tuple[str, ...] = K.SERVICES
+    extra_env: dict[str, dict[str, str]] = field(default_factory=dict)  # per-service environment additions
+
+    def __post_init__(self) -> None:
+        if self.perception not in ("embedded", "simulated", "openvocab"):
+            raise ValueError(f"perception must be embedded, simulated or openvocab, got {self.perception!r}")
+
+
+class Stack:
+    """Context manager: start (or join) the services, wait until they are alive, stop them on exit."""
+
+    def __init__(self, opts: StackOptions, *, on_event: Callable[[str], None] | None = None) -> None:
+        self.opts = opts
+        self.on_event = on_event or (lambda msg: log.info(msg))
+        self.supervisor: Supervisor | None = None
+        self.node: Node | None = None
+
+    def _service_specs(self, endpoint: str) -> list[ServiceSpec]:
+        o = self.opts
+        bus_env = {
+            "SCOUT_BUS__MODE": "peer",
+            "SCOUT_BUS__CONNECT": endpoint,
+            "SCOUT_BUS__ROBOT": o.robot,
+            "SCOUT_BUS__NAMESPACE": o.namespace,
+            "SCOUT_LOG_LEVEL": o.log_level,
+        }
+        segmentation = o.publish_segmentation or o.perception == "simulated"
+        per_service = {
+            "sim": {"SCOUT_SCENARIO": str(o.scenario_path), "SCOUT_SEED": str(o.seed),
+                    "SCOUT_PUBLISH_SEGMENTATION": "true" if segmentation else "false"},
+            "perception": {"SCOUT_BACKEND": o.perception, "SCOUT_VOCABULARY": ",".join(o.vocabulary),
+                           "SCOUT_SEED": str(o.seed)},
+            "graph": {"SCOUT_STATE_DIR": str((o.out_dir / "graph-state").resolve())},
+            "planner": {"SCOUT_SEED": str(o.seed)},
+        }
+        return [
+            ServiceSpec(name=name, module=f"services.{name}",
+                        env={**bus_env, **per_service.get(name, {}), **o.extra_env.get(name, {})})
+            for name in o.services
+        ]
+
+    def __enter__(self) -> Stack:
+        o = self.opts
+        o.out_dir.mkdir(parents=True, exist_ok=True)
+        if o.connect:
+            bus = BusConfig(mode="peer", connect=[o.connect], robot=o.robot, namespace=o.namespace)
+        else:
+            endpoint = f"tcp/127.0.0.1:{o.port or free_port()}"
+            bus = BusConfig(mode="router", listen=[endpoint], robot=o.robot, namespace=o.namespace)
+        self.node = Node("launcher", bus)
+        self.node.open()
+        if not o.connect:
+            self.supervisor = Supervisor(self._service_specs(bus.listen[0]), log_dir=o.out_dir / "logs",
+                                         on_event=self.on_event)
+            self.supervisor.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.supervisor is not None:
+            codes = self.supervisor.stop()
+            log.info("services stopped", extra=kv(exit_codes=codes))
+        if self.node is not None:
+            self.node.close()
+
+    def poll(self) -> None:
+        if self.supervisor is not None:
+            self.supervisor.poll()
+
+    def wait_ready(self, *, timeout_s: float) -> set[str]:
+        """Wait for every service's liveliness token; returns the missing ones at the deadline."""
+        assert self.node is not None
+        deadline = time.monotonic() + timeout_s
+        missing = set(self.opts.services)
+        while missing and time.monotonic() < deadline and not self.node.stopping.is_set():
+            self.poll()
+            missing = set(self.opts.services) - self.node.alive_services(timeout_s=0.5)
+        return missing
+
+
+def run_mission(
+    stack: Stack,
+    *,
+    method: str,
+    max_observations: int,
+    seed: int,
+    idle_timeout_s: float = 120.0,
+    on_status: Callable[[MissionStatus], None] | None = None,
+) -> list[MissionStatus]:
+    """Start a mission and collect its status stream until ``done``, a stop signal, or ``idle_timeout_s`` of silence."""
+    node = stack.node
+    assert node is not None
+    mission_id = uuid.uuid4().hex[:8]
+    statuses: list[MissionStatus] = []
+    inbox: queue.Queue[MissionStatus] = queue.Queue()
+
+    def keep(msg: MissionStatus) -> None:
+        if msg.mission_id == mission_id:
+            inbox.put(msg)
+
+    node.subscribe(K.MISSION_STATUS, keep)
+    pub = node.publisher(K.MISSION_COMMAND)
+    # The planner may have just come up: send the command once its subscription is routed to us, so it is not
+    # lost, and only once, so that a mission is never started twice.
+    command = MissionCommand(command="start", mission_id=mission_id, method=method,
+                             max_observations=max_observations, seed=seed)
+    deadline = time.monotonic() + idle_timeout_s
+    while not pub.has_subscribers and time.monotonic() < deadline and not node.stopping.is_set():
+        stack.poll()
+        time.sleep(0.05)
+    pub.put(command)
+    last_activity = time.monotonic()
+    while not node.stopping.is_set():
+        stack.poll()
+        try:
+            msg = inbox.get(timeout=0.2)
+        except queue.Empty:
+            msg = None
+        while msg is not None:
+            statuses.append(msg)
+            last_activity = time.monotonic()
+            if on_status is not None:
+                on_status(msg)
+            msg = None if inbox.empty() else inbox.get_nowait()
+        if statuses and statuses[-1].done:
+            break
+        if time.monotonic() - last_activity > idle_timeout_s:
+            stack.on_event(f"no mission status for {idle_timeout_s:.0f} s; giving up")
+            break
+    if node.stopping.is_set() and not (statuses and statuses[-1].done):
+        node.publisher(K.MISSION_COMMAND).put(MissionCommand(command="stop", mission_id=mission_id))
+    return statuses

@@ -1,0 +1,160 @@
+"""Message contracts: round trips, golden files, and rejection of everything a subscriber must not trust."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from common import keys as K
+from common import messages as m
+from common.samples import sample_messages, sample_requests
+
+GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden"
+SAMPLES = sample_messages()
+
+
+def assert_same(a: object, b: object, path: str = "") -> None:
+    """Deep equality for messages holding numpy arrays."""
+    assert type(a) is type(b), f"{path}: {type(a)} != {type(b)}"
+    if isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype and a.shape == b.shape, path  # type: ignore[union-attr]
+        np.testing.assert_array_equal(a, b, err_msg=path)
+    elif dataclasses.is_dataclass(a):
+        for f in dataclasses.fields(a):
+            assert_same(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), path  # type: ignore[arg-type]
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):  # type: ignore[call-overload]
+            assert_same(x, y, f"{path}[{i}]")
+    else:
+        assert a == b, f"{path}: {a!r} != {b!r}"
+
+
+def test_every_key_has_a_sample_and_every_type_is_covered() -> None:
+    assert set(SAMPLES) == set(K.KEYS)
+    covered = {type(msg) for msg in SAMPLES.values()} | {type(r) for r in sample_requests().values()}
+    assert covered | {m.ServiceStats} == set(m.ALL_MESSAGES)
+
+
+@pytest.mark.parametrize("key", sorted(SAMPLES))
+def test_round_trip(key: str) -> None:
+    msg = SAMPLES[key]
+    assert isinstance(msg, K.KEYS[key].message)
+    back = m.decode(type(msg), m.encode(msg))
+    assert_same(msg, back)
+
+
+@pytest.mark.parametrize("path", sorted(GOLDEN.glob("*.msgpack")), ids=lambda p: p.stem)
+def test_golden_files_decode_and_reencode_byte_for_byte(path: Path) -> None:
+    raw = path.read_bytes()
+    tag = msgpack.unpackb(raw)["type"]
+    cls = next(c for c in m.ALL_MESSAGES if c.TYPE == tag)
+    assert m.encode(m.decode(cls, raw)) == raw
+
+
+def test_decoded_arrays_are_read_only_views() -> None:
+    frame = m.decode(m.Frame, m.encode(SAMPLES[K.FRAME]))
+    with pytest.raises(ValueError):
+        frame.depth[0, 0] = 1.0
+
+
+def _wire(msg: m.Message) -> dict:
+    return msgpack.unpackb(m.encode(msg))
+
+
+def _reject(cls: type, wire: object, needle: str) -> None:
+    with pytest.raises(m.DecodeError) as info:
+        m.decode(cls, msgpack.packb(wire, use_bin_type=True))
+    assert needle in info.value.reason
+
+
+def test_rejects_garbage_and_truncation() -> None:
+    with pytest.raises(m.DecodeError, match="not valid msgpack"):
+        m.decode(m.Goal, b"\xc1\xff\x00garbage")
+    payload = m.encode(SAMPLES[K.FRAME])
+    with pytest.raises(m.DecodeError):
+        m.decode(m.Frame, payload[: len(payload) // 2])
+    with pytest.raises(m.DecodeError, match="top level"):
+        m.decode(m.Goal, msgpack.packb([1, 2, 3]))
+
+
+def test_rejects_unknown_schema_version_with_advice() -> None:
+    wire = _wire(SAMPLES[K.GOAL])
+    wire["schema"] = 99
+    _reject(m.Goal, wire, "schema version 99 is not supported")
+
+
+def test_rejects_wrong_type_tag() -> None:
+    _reject(m.Goal, _wire(SAMPLES[K.MISSION_COMMAND]), "expected message type")
+
+
+def test_rejects_extension_types() -> None:
+    wire = _wire(SAMPLES[K.GOAL])
+    raw = msgpack.packb({**wire, "reason": msgpack.ExtType(1, b"os.system")}, use_bin_type=True)
+    with pytest.raises(m.DecodeError, match="extension type"):
+        m.decode(m.Goal, raw)
+
+
+def test_rejects_wrong_field_types() -> None:
+    wire = _wire(SAMPLES[K.GOAL])
+    _reject(m.Goal, {**wire, "goal_id": "four"}, "goal_id: expected int")
+    _reject(m.Goal, {**wire, "goal_id": True}, "goal_id: expected int")
+    _reject(m.Goal, {**wire, "x_m": float("nan")}, "x_m: must be finite")
+    _reject(m.Goal, {**wire, "scores": [1, 2]}, "scores: expected a map")
+    missing = dict(wire)
+    del missing["yaw_rad"]
+    _reject(m.Goal, missing, "yaw_rad: missing")
+
+
+def test_rejects_bad_arrays() -> None:
+    wire = _wire(SAMPLES[K.FRAME])
+    depth = wire["depth"]
+    _reject(m.Frame, {**wire, "depth": {**depth, "dtype": "float64"}}, "needs")  # byte count no longer matches
+    _reject(m.Frame, {**wire, "depth": {**depth, "dtype": "object"}}, "not allowed")
+    _reject(m.Frame, {**wire, "depth": {**depth, "shape": [48, 63]}}, "needs")
+    _reject(m.Frame, {**wire, "depth": {**depth, "shape": [1 << 20, 1 << 20]}}, "exceeds the limit")
+    _reject(m.Frame, {**wire, "depth": {**depth, "shape": [48 * 64]}}, "expected 2 dimensions")
+    bad = np.frombuffer(depth["data"], dtype=np.float32).copy()
+    bad[5] = np.nan
+    _reject(m.Frame, {**wire, "depth": {**depth, "data": bad.tobytes()}}, "NaN")
+    bad[5] = -1.0
+    _reject(m.Frame, {**wire, "depth": {**depth, "data": bad.tobytes()}}, "below 0")
+    rgb = wire["rgb"]
+    _reject(m.Frame, {**wire, "rgb": {**rgb, "shape": [48, 64 * 3, 1]}}, "axis 2 has size 1")
+
+
+def test_rejects_inconsistent_frames() -> None:
+    frame = SAMPLES[K.FRAME]
+    wire = _wire(frame)
+    T = frame.T_world_cam.copy()
+    T[:3, :3] *= 2.0
+    _reject(m.Frame, {**wire, "T_world_cam": {**wire["T_world_cam"], "data": T.tobytes()}}, "not a rigid")
+    intr = {**wire["intrinsics"], "width": 32}
+    _reject(m.Frame, {**wire, "intrinsics": intr}, "do not match intrinsics")
+    _reject(m.Frame, {**wire, "intrinsics": {**wire["intrinsics"], "fx": -1.0}}, "focal lengths must be positive")
+
+
+def test_rejects_graphs_with_dangling_edges_and_bad_beliefs() -> None:
+    wire = _wire(SAMPLES[K.GRAPH_UPDATE])
+    _reject(m.SceneGraph, {**wire, "edges": [{"source": 2, "target": 77, "relation": "on"}]}, "unknown node")
+    _reject(m.SceneGraph, {**wire, "edges": [{"source": 2, "target": 5, "relation": "under"}]}, "relation 'under'")
+    _reject(m.SceneGraph, {**wire, "labels": ["mug"]}, "belief has 3 entries for 1 labels")
+
+
+def test_rejects_observation_mask_not_matching_bbox() -> None:
+    wire = _wire(SAMPLES[K.OBSERVATIONS])
+    obs = dict(wire["observations"][0])
+    obs["bbox_xyxy"] = {**obs["bbox_xyxy"], "data": np.array([3, 4, 14, 10], np.int32).tobytes()}
+    _reject(m.Observations, {**wire, "observations": [obs]}, "does not match bbox size")
+
+
+def test_encode_refuses_invalid_messages() -> None:
+    bad = dataclasses.replace(SAMPLES[K.GOAL_RESULT], T_world_cam=np.zeros((4, 4)))
+    with pytest.raises(m.DecodeError, match="rigid"):
+        m.encode(bad)
+    with pytest.raises(m.DecodeError, match="dtype"):
+        m.encode(dataclasses.replace(SAMPLES[K.VOCABULARY], embeddings=np.zeros((3, 8), np.float64)))
