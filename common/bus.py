@@ -120,7 +120,9 @@ def open_session(bus: BusConfig) -> zenoh.Session:
             return zenoh.open(bus.zenoh_config())
         except zenoh.ZError as exc:
             if bus.mode != "client" or time.monotonic() + delay_s > deadline:
-                raise ConnectionError(f"cannot open a Zenoh {bus.mode} session ({bus.connect or bus.listen}): {exc}")
+                raise ConnectionError(
+                    f"cannot open a Zenoh {bus.mode} session ({bus.connect or bus.listen}): {exc}"
+                ) from exc
             log.info("router not reachable yet, retrying", extra=kv(connect=bus.connect, delay_s=delay_s))
             time.sleep(delay_s)
             delay_s = min(delay_s * 2, 2.0)

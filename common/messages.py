@@ -125,9 +125,8 @@ def _check_array(arr: np.ndarray, spec: ArraySpec, path: str) -> None:
     for axis, (got, want) in enumerate(zip(arr.shape, spec.shape, strict=True)):
         if want is not None and got != want:
             raise DecodeError(f"{path}: axis {axis} has size {got}, expected {want}")
-    if arr.dtype.kind == "f":
-        if spec.finite and arr.size and not np.isfinite(arr).all():
-            raise DecodeError(f"{path}: contains NaN or infinite values")
+    if arr.dtype.kind == "f" and spec.finite and arr.size and not np.isfinite(arr).all():
+        raise DecodeError(f"{path}: contains NaN or infinite values")
     if spec.min_value is not None and arr.size and arr.dtype.kind in "fiu" and arr.min() < spec.min_value:
         raise DecodeError(f"{path}: values below {spec.min_value}")
 

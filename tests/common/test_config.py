@@ -58,13 +58,13 @@ def test_scout_config_env_names_the_file(tmp_path: Path) -> None:
 def test_bad_files_give_clear_errors(tmp_path: Path, text: str, needle: str) -> None:
     f = tmp_path / "bad.yaml"
     f.write_text(text)
-    with pytest.raises(ConfigError, match=None) as info:
+    with pytest.raises(ConfigError) as info:
         load_config(DemoConfig, path=f, env={})
     assert needle in str(info.value)
 
 
 def test_bad_env_value() -> None:
-    with pytest.raises(ConfigError, match="SCOUT_ENABLED|enabled: expected a boolean"):
+    with pytest.raises(ConfigError, match=r"enabled: expected a boolean"):
         load_config(DemoConfig, env={"SCOUT_ENABLED": "maybe"})
 
 

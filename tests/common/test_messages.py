@@ -52,7 +52,7 @@ def test_round_trip(key: str) -> None:
 def test_golden_files_decode_and_reencode_byte_for_byte(path: Path) -> None:
     raw = path.read_bytes()
     tag = msgpack.unpackb(raw)["type"]
-    cls = next(c for c in m.ALL_MESSAGES if c.TYPE == tag)
+    cls = next(c for c in m.ALL_MESSAGES if tag == c.TYPE)
     assert m.encode(m.decode(cls, raw)) == raw
 
 
