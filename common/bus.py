@@ -290,6 +290,23 @@ class Node:
 
         self._entities.append(self.session.declare_subscriber(self.key(rel), on_sample))
 
+    def subscribe_raw(self, rel_expr: str, callback: Callable[[str, bytes], None]) -> None:
+        """Tap undecoded payloads on a robot-relative key expression (``**`` = everything): for recorders."""
+        prefix = self.key("")
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                key = str(sample.key_expr)
+                self._guarded("raw", callback, key[len(prefix):] if key.startswith(prefix) else key,
+                              sample.payload.to_bytes())
+
+        self._entities.append(self.session.declare_subscriber(self.key(rel_expr), on_sample))
+
+    def put_raw(self, rel: str, payload: bytes) -> None:
+        """Publish already-encoded bytes on a robot-relative key (replay); blocks rather than drop big frames."""
+        self.session.put(self.key(rel), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.count(f"tx.{rel}")
+
     def subscribe_latest(self, rel: str) -> Mailbox[Any]:
         """Subscribe into a newest-wins ``Mailbox`` for a worker thread; overwritten messages are counted."""
         box: Mailbox[Any] = Mailbox()

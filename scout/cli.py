@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -63,30 +64,104 @@ def _stack_options(args: argparse.Namespace, out_dir: Path) -> Any:
                         connect=args.connect, out_dir=out_dir, log_level=args.log_level)
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def run_one_mission(
+    args: argparse.Namespace, *, scenario: str, method: str, seed: int, out_dir: Path, verbose: bool = True
+) -> tuple[dict[str, Any], list[MissionStatus]]:
+    """Start (or join) the services, run one mission, write its outputs; returns (summary, status stream)."""
     from scout.report import write_mission_outputs
     from scout.stack import Stack, run_mission
 
-    out_dir = Path(args.out or f"out/{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}-{args.method}")
-    opts = _stack_options(args, out_dir)
-    print(f"scout: {args.method} on {args.scenario} with {args.perception} perception; outputs in {out_dir}")
-    with Stack(opts, on_event=lambda msg: print(f"  [launcher] {msg}", flush=True)) as stack:
+    run_args = argparse.Namespace(**{**vars(args), "scenario": scenario, "seed": seed})
+    opts = _stack_options(run_args, out_dir)
+    with contextlib.ExitStack() as extras, \
+            Stack(opts, on_event=lambda msg: print(f"  [launcher] {msg}", flush=True)) as stack:
         missing = stack.wait_ready(timeout_s=args.start_timeout)
         if missing:
-            print(f"scout: services not alive after {args.start_timeout:.0f} s: {sorted(missing)}; "
-                  f"see {out_dir / 'logs'}", file=sys.stderr)
-            return 1
-        print("scout: all services alive; mission starts", flush=True)
-        statuses = run_mission(stack, method=args.method, max_observations=args.max_observations, seed=args.seed,
-                               on_status=lambda st: print(format_status(st), flush=True))
-        if not statuses:
-            print("scout: the planner never reported a mission status", file=sys.stderr)
-            return 1
+            raise MissionError(f"services not alive after {args.start_timeout:.0f} s: {sorted(missing)}; "
+                               f"see {out_dir / 'logs'}")
         assert stack.node is not None
-        summary = write_mission_outputs(stack.node, out_dir=out_dir, statuses=statuses, method=args.method,
-                                        scenario=args.scenario, perception=args.perception, seed=args.seed)
+        if getattr(args, "record", False):
+            from scout.recorder import Recorder
+
+            extras.enter_context(Recorder(stack.node, out_dir / "mission.mcap"))
+        if getattr(args, "rerun", False):
+            from scout.viewer import RerunView
+
+            extras.enter_context(RerunView(stack.node, rrd_path=out_dir / "mission.rrd"))
+        if verbose:
+            print("scout: all services alive; mission starts", flush=True)
+        record = run_mission(stack, method=method, max_observations=args.max_observations, seed=seed,
+                             on_status=(lambda st: print(format_status(st), flush=True)) if verbose else None)
+        if not record.statuses:
+            raise MissionError(f"the planner never reported a mission status; see {out_dir / 'logs'}")
+        summary = write_mission_outputs(stack.node, out_dir=out_dir, record=record, method=method,
+                                        scenario=scenario, perception=args.perception, seed=seed)
+    return summary, record.statuses
+
+
+class MissionError(RuntimeError):
+    """A mission that could not run (services not up, planner silent)."""
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    out_dir = Path(args.out or f"out/{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}-{args.method}")
+    print(f"scout: {args.method} on {args.scenario} with {args.perception} perception; outputs in {out_dir}")
+    try:
+        summary, statuses = run_one_mission(args, scenario=args.scenario, method=args.method, seed=args.seed,
+                                            out_dir=out_dir)
+    except MissionError as exc:
+        print(f"scout: {exc}", file=sys.stderr)
+        return 1
     print(json.dumps(summary))
     return 0 if statuses[-1].done else 1
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from scout.evaluation.experiment import run_experiment, write_results
+
+    out_dir = Path(args.out or f"out/eval-{time.strftime('%Y%m%d-%H%M%S')}")
+    scenarios = [s for s in args.scenarios.split(",") if s]
+    methods = [m for m in args.methods.split(",") if m]
+    seeds = [int(x) for x in args.seeds.split(",") if x]
+    command = "scout " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval"] else f"scout eval {args.seeds}"
+    print(f"scout eval: {scenarios} x {methods} x seeds {seeds}, {args.perception} perception, "
+          f"cap {args.max_observations}; outputs in {out_dir}", flush=True)
+
+    def run_one(scenario: str, method: str, seed: int, mission_dir: Path) -> tuple[dict[str, Any], list[Any]]:
+        return run_one_mission(args, scenario=scenario, method=method, seed=seed, out_dir=mission_dir,
+                               verbose=args.verbose)
+
+    try:
+        trials = run_experiment(scenarios=scenarios, methods=methods, seeds=seeds, run_one=run_one, out_dir=out_dir)
+    except MissionError as exc:
+        print(f"scout eval: {exc}", file=sys.stderr)
+        return 1
+    write_results(trials, out_dir, perception=args.perception, command=command)
+    print((out_dir / "results.md").read_text())
+    if args.docs:
+        from scout.evaluation.experiment import append_to_docs
+
+        append_to_docs(Path(args.docs), out_dir, perception=args.perception)
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from scout.recorder import Recorder
+
+    with _tool_node(args) as node, Recorder(node, Path(args.file)) as rec:
+        print(f"recording scout/{node.bus.robot}/** to {args.file}; Ctrl-C stops", flush=True)
+        node.spin() if not args.duration else node.stopping.wait(args.duration)
+    print(f"{rec.count} messages recorded")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from scout.recorder import replay
+
+    with _tool_node(args) as node:
+        sent = replay(node, Path(args.file), keys=args.keys or None, rate=args.rate, settle_s=args.settle)
+    print(f"{sent} messages replayed")
+    return 0
 
 
 def cmd_up(args: argparse.Namespace) -> int:
@@ -173,6 +248,17 @@ def build_parser() -> argparse.ArgumentParser:
     stack_args(run)
     run.add_argument("--method", default="scout", choices=["scout", "lawnmower"])
     run.add_argument("--max-observations", type=int, default=50)
+    run.add_argument("--record", action="store_true", help="record every bus message to <out>/mission.mcap")
+    run.add_argument("--rerun", action="store_true", help="save a Rerun recording to <out>/mission.rrd")
+
+    ev = sub.add_parser("eval", help="the paper's experiment: scenes x methods x trials, Table I")
+    stack_args(ev)
+    ev.add_argument("--scenarios", default="simple,challenging")
+    ev.add_argument("--methods", default="scout,lawnmower")
+    ev.add_argument("--seeds", default="0,1,2", help="comma-separated trial seeds (3 trials as in the paper)")
+    ev.add_argument("--max-observations", type=int, default=50)
+    ev.add_argument("--docs", default="", help="also write the table into this Markdown file (docs/results.md)")
+    ev.add_argument("--verbose", action="store_true", help="print every mission step")
 
     up = sub.add_parser("up", help="start the services and keep them running")
     stack_args(up)
@@ -193,6 +279,21 @@ def build_parser() -> argparse.ArgumentParser:
     get.add_argument("--top-k", type=int, default=5)
     bsub.add_parser("status", help="alive services and their counters")
 
+    for name, helptext in (("record", "record every bus message to an MCAP file"),
+                           ("replay", "publish a recording onto the bus")):
+        sp = sub.add_parser(name, help=helptext)
+        sp.add_argument("file")
+        sp.add_argument("--connect", default="", help=f"endpoint (default tcp/127.0.0.1:{DEFAULT_PORT})")
+        sp.add_argument("--namespace", default="")
+        sp.add_argument("--robot", default="")
+        if name == "record":
+            sp.add_argument("--duration", type=float, default=0, help="seconds (default: until Ctrl-C)")
+        else:
+            sp.add_argument("--keys", nargs="*", default=[], help="only these keys, e.g. sim/frame sim/goal_result")
+            sp.add_argument("--rate", type=float, default=1.0, help="speed factor; 0 = as fast as possible")
+            sp.add_argument("--settle", type=float, default=5.0,
+                            help="wait up to S seconds for a subscriber of the replayed keys before sending")
+
     sub.add_parser("sim", help="simulator tools: scout sim snapshot --scenario NAME --out DIR", add_help=False)
     return p
 
@@ -202,14 +303,12 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["sim"]:
         return cmd_sim(argparse.Namespace(), argv[1:])
     args = build_parser().parse_args(argv)
-    if args.cmd in ("run", "up"):
+    if args.cmd in ("run", "up", "eval"):
         setup_logging("scout", level="WARNING")
+    commands = {"run": cmd_run, "up": cmd_up, "eval": cmd_eval, "bus": cmd_bus, "record": cmd_record,
+                "replay": cmd_replay}
     try:
-        if args.cmd == "run":
-            return cmd_run(args)
-        if args.cmd == "up":
-            return cmd_up(args)
-        return cmd_bus(args)
+        return commands[args.cmd](args)
     except (ConfigError, ValueError, FileNotFoundError) as exc:
         print(f"scout: {exc}", file=sys.stderr)
         return 2

@@ -1,4 +1,9 @@
-"""What ``scout run`` writes for one mission: the status log, the final scene graph and a summary."""
+"""What ``scout run`` writes for one mission.
+
+``out_dir``: ``mission.jsonl`` (status stream), ``graph.json`` (final scene graph, networkx node-link JSON),
+``ground_truth.json``, ``metrics.json`` (node/edge precision and recall, per relation, F1 against observations),
+``summary.json``, and the figures ``entropy.png``, ``trajectory.png``, ``f1.png``.
+"""
 
 from __future__ import annotations
 
@@ -8,27 +13,74 @@ from typing import Any
 
 from common import keys as K
 from common.bus import Node
-from common.messages import MissionStatus
+from common.messages import GroundTruth, MissionStatus, OccupancyMap, SceneGraph
 from scout.bustools import summarize
+from scout.evaluation import plots
+from scout.evaluation.metrics import score_graph
+from scout.stack import MissionRecord
+
+
+def f1_over_observations(record: MissionRecord, truth: GroundTruth) -> list[tuple[int, float, float]]:
+    """(observations, node F1, edge F1) after every step that had a graph."""
+    points = []
+    for status, graph in zip(record.statuses, record.graphs, strict=True):
+        if graph is not None:
+            s = score_graph(graph, truth)
+            points.append((status.step, round(s.nodes.f1, 4), round(s.edges.f1, 4)))
+    return points
+
+
+def mission_summary(
+    *, statuses: list[MissionStatus], graph: SceneGraph | None, truth: GroundTruth | None, **labels: Any
+) -> dict[str, Any]:
+    """The per-mission numbers: observations, path, convergence, entropy, and precision/recall when truth exists."""
+    last = statuses[-1]
+    out: dict[str, Any] = {**labels, "observations": last.step, "converged": last.converged, "reason": last.reason,
+                           "coverage": round(last.coverage, 4), "mean_entropy": round(last.mean_entropy, 4),
+                           "max_entropy": round(last.max_entropy, 4), "path_length_m": round(last.path_length_m, 3),
+                           "nodes": last.n_nodes, "edges": last.n_edges}
+    if graph is not None and truth is not None:
+        score = score_graph(graph, truth)
+        out.update(node_precision=round(score.nodes.precision, 4), node_recall=round(score.nodes.recall, 4),
+                   edge_precision=round(score.edges.precision, 4), edge_recall=round(score.edges.recall, 4))
+    return out
 
 
 def write_mission_outputs(
-    node: Node, *, out_dir: Path, statuses: list[MissionStatus], method: str, scenario: str, perception: str, seed: int
+    node: Node, *, out_dir: Path, record: MissionRecord, **labels: Any
 ) -> dict[str, Any]:
-    """Write ``mission.jsonl`` and ``graph.json`` (node-link) into ``out_dir``; returns the summary."""
+    """Fetch the final graph, truth and map from the bus; score, plot and write everything; return the summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
     with open(out_dir / "mission.jsonl", "w") as f:
-        for st in statuses:
+        for st in record.statuses:
             f.write(json.dumps(summarize(st), default=str) + "\n")
-    graph = node.get(K.GRAPH_STATE, timeout_s=10.0)
+    graph: SceneGraph | None = node.get(K.GRAPH_STATE, timeout_s=10.0)
+    truth: GroundTruth | None = node.get(K.GROUND_TRUTH, timeout_s=10.0)
+    occupancy: OccupancyMap | None = node.get(K.OCCUPANCY, timeout_s=10.0)
     if graph is not None:
         from services.graph.export import scene_graph_to_node_link
 
         (out_dir / "graph.json").write_text(json.dumps(scene_graph_to_node_link(graph), indent=1))
-    last = statuses[-1]
-    summary = {"scenario": scenario, "method": method, "perception": perception, "seed": seed,
-               "observations": last.step, "converged": last.converged, "coverage": round(last.coverage, 4),
-               "mean_entropy": round(last.mean_entropy, 4), "max_entropy": round(last.max_entropy, 4),
-               "nodes": last.n_nodes, "edges": last.n_edges, "path_length_m": round(last.path_length_m, 3)}
+    summary = mission_summary(statuses=record.statuses, graph=graph, truth=truth, **labels)
+    metrics: dict[str, Any] = {"summary": summary}
+    if truth is not None:
+        (out_dir / "ground_truth.json").write_text(json.dumps(summarize_truth(truth), indent=1))
+        if graph is not None:
+            metrics["final"] = score_graph(graph, truth).as_dict()
+        f1 = f1_over_observations(record, truth)
+        metrics["f1_over_observations"] = f1
+        plots.plot_f1({labels.get("method", "mission"): f1}, out_dir / "f1.png", title="F1 against observations")
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    title = " ".join(str(labels[k]) for k in ("scenario", "method") if k in labels)
+    plots.plot_entropy({labels.get("method", "mission"): record.statuses}, out_dir / "entropy.png", title=title)
+    plots.plot_trajectory(record.statuses, occupancy, truth, out_dir / "trajectory.png", title=title)
     return summary
+
+
+def summarize_truth(truth: GroundTruth) -> dict[str, Any]:
+    """Ground truth as plain JSON (boxes as lists)."""
+    return {"scenario": truth.scenario,
+            "objects": [{"object_id": o.object_id, "label": o.label, "kind": o.kind, "box_min": o.box_min.tolist(),
+                         "box_max": o.box_max.tolist(), "yaw_rad": o.yaw_rad} for o in truth.objects],
+            "relations": [{"subject": r.subject, "relation": r.relation, "object": r.object} for r in truth.relations]}

@@ -18,7 +18,7 @@ from pathlib import Path
 from common import keys as K
 from common.bus import BusConfig, Node
 from common.log import kv
-from common.messages import MissionCommand, MissionStatus
+from common.messages import MissionCommand, MissionStatus, SceneGraph
 from common.testing import free_port
 from scout.launcher import ServiceSpec, Supervisor
 
@@ -119,6 +119,19 @@ class Stack:
         return missing
 
 
+@dataclass
+class MissionRecord:
+    """What the launcher saw of one mission: the status stream and the graph as it stood at each step."""
+
+    mission_id: str
+    statuses: list[MissionStatus] = field(default_factory=list)
+    graphs: list[SceneGraph | None] = field(default_factory=list)  # graphs[i]: latest graph/update at statuses[i]
+
+    @property
+    def finished(self) -> bool:
+        return bool(self.statuses) and self.statuses[-1].done
+
+
 def run_mission(
     stack: Stack,
     *,
@@ -127,23 +140,27 @@ def run_mission(
     seed: int,
     idle_timeout_s: float = 120.0,
     on_status: Callable[[MissionStatus], None] | None = None,
-) -> list[MissionStatus]:
-    """Start a mission and collect its status stream until ``done``, a stop signal, or ``idle_timeout_s`` of silence."""
+) -> MissionRecord:
+    """Start a mission and follow its status stream until ``done``, a stop signal, or ``idle_timeout_s`` of silence."""
     node = stack.node
     assert node is not None
-    mission_id = uuid.uuid4().hex[:8]
-    statuses: list[MissionStatus] = []
+    record = MissionRecord(mission_id=uuid.uuid4().hex[:8])
     inbox: queue.Queue[MissionStatus] = queue.Queue()
+    latest_graph: list[SceneGraph] = []
 
     def keep(msg: MissionStatus) -> None:
-        if msg.mission_id == mission_id:
+        if msg.mission_id == record.mission_id:
             inbox.put(msg)
 
+    def keep_graph(msg: SceneGraph) -> None:
+        latest_graph[:] = [msg]
+
+    node.subscribe(K.GRAPH_UPDATE, keep_graph)
     node.subscribe(K.MISSION_STATUS, keep)
     pub = node.publisher(K.MISSION_COMMAND)
     # The planner may have just come up: send the command once its subscription is routed to us, so it is not
     # lost, and only once, so that a mission is never started twice.
-    command = MissionCommand(command="start", mission_id=mission_id, method=method,
+    command = MissionCommand(command="start", mission_id=record.mission_id, method=method,
                              max_observations=max_observations, seed=seed)
     deadline = time.monotonic() + idle_timeout_s
     while not pub.has_subscribers and time.monotonic() < deadline and not node.stopping.is_set():
@@ -151,23 +168,20 @@ def run_mission(
         time.sleep(0.05)
     pub.put(command)
     last_activity = time.monotonic()
-    while not node.stopping.is_set():
+    while not node.stopping.is_set() and not record.finished:
         stack.poll()
         try:
             msg = inbox.get(timeout=0.2)
         except queue.Empty:
-            msg = None
-        while msg is not None:
-            statuses.append(msg)
-            last_activity = time.monotonic()
-            if on_status is not None:
-                on_status(msg)
-            msg = None if inbox.empty() else inbox.get_nowait()
-        if statuses and statuses[-1].done:
-            break
-        if time.monotonic() - last_activity > idle_timeout_s:
-            stack.on_event(f"no mission status for {idle_timeout_s:.0f} s; giving up")
-            break
-    if node.stopping.is_set() and not (statuses and statuses[-1].done):
-        node.publisher(K.MISSION_COMMAND).put(MissionCommand(command="stop", mission_id=mission_id))
-    return statuses
+            if time.monotonic() - last_activity > idle_timeout_s:
+                stack.on_event(f"no mission status for {idle_timeout_s:.0f} s; giving up")
+                break
+            continue
+        last_activity = time.monotonic()
+        record.statuses.append(msg)
+        record.graphs.append(latest_graph[0] if latest_graph else None)
+        if on_status is not None:
+            on_status(msg)
+    if not record.finished:
+        pub.put(MissionCommand(command="stop", mission_id=record.mission_id))
+    return record

@@ -1,0 +1,41 @@
+"""Record a mission's bus traffic to MCAP and replay it byte for byte."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from common.bus import Node
+from common.messages import encode
+from common.samples import sample_messages
+from common.testing import LoopbackBus, RouterSession, wait_until
+from scout.bustools import pubsub_keys
+from scout.recorder import Recorder, read_recording, replay
+
+SAMPLES = sample_messages()
+
+
+def test_record_then_replay_onto_another_bus(bus: LoopbackBus, client: Node, tmp_path: Path) -> None:
+    keys = pubsub_keys()
+    path = tmp_path / "mission.mcap"
+    with Node("recorder", bus.peer_config(), handle_signals=False) as rec_node, Recorder(rec_node, path) as rec:
+        pubs = {k: client.publisher(k, block=True) for k in keys}
+        assert wait_until(lambda: all(p.has_subscribers for p in pubs.values()), timeout_s=10.0)
+        for k in keys:
+            pubs[k].put(SAMPLES[k])
+        client.session.put(client.key("sim/frame"), b"\xc1 garbage")  # recorded as it travelled, type 'unknown'
+        assert wait_until(lambda: rec.count == len(keys) + 1, timeout_s=10.0)
+    recorded = list(read_recording(path))
+    assert [r.key for r in recorded if r.payload != b"\xc1 garbage"] == keys
+    assert all(r.payload == encode(SAMPLES[r.key]) for r in recorded if r.payload != b"\xc1 garbage")
+
+    other = LoopbackBus()
+    got: dict[str, bytes] = {}
+    with RouterSession(other), Node("player", other.peer_config(), handle_signals=False) as player, \
+            Node("listener", other.peer_config(), handle_signals=False) as listener:
+        listener.subscribe_raw("**", lambda key, payload: got.__setitem__(key, payload))
+        assert wait_until(lambda: "listener" in player.alive_services(timeout_s=0.5), timeout_s=10.0)
+        sent = replay(player, path, keys=["planner/goal", "mission/status", "sim/frame"], rate=0)
+        assert sent == 4  # goal, status, frame and the garbage frame, in recorded order
+        assert wait_until(lambda: len(got) == 3, timeout_s=10.0)
+    assert got["planner/goal"] == encode(SAMPLES["planner/goal"])
+    assert got["mission/status"] == encode(SAMPLES["mission/status"])
