@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import random
 import signal
 import threading
 import time
@@ -53,6 +54,10 @@ class BusConfig:
     auth_dictionary_file: str = ""  # router side of user/password authentication
     access_control_file: str = ""  # router side: JSON/JSON5 file with Zenoh's access_control section
     extra: dict[str, Any] = field(default_factory=dict)  # raw Zenoh config keys, for what is not covered here
+    # Fault injection for tests (a lossy link): drop this share of received messages on these keys, seeded.
+    drop_rate: float = 0.0
+    drop_keys: list[str] = field(default_factory=list)
+    drop_seed: int = 0
 
     def __post_init__(self) -> None:
         K.full_key(self.robot, "x")  # validates the robot name
@@ -66,6 +71,11 @@ class BusConfig:
             raise ValueError("user and password must be given together")
         if self.open_timeout_s < 0:
             raise ValueError("open_timeout_s must be >= 0")
+        if not 0.0 <= self.drop_rate < 1.0:
+            raise ValueError(f"drop_rate must be in [0, 1), got {self.drop_rate}")
+        unknown = [k for k in self.drop_keys if k not in K.KEYS]
+        if unknown:
+            raise ValueError(f"drop_keys {unknown} are not SCOUT keys")
 
     def zenoh_config(self) -> zenoh.Config:
         """The ``zenoh.Config`` this bus configuration stands for."""
@@ -185,6 +195,7 @@ class Node:
         self._handle_signals = handle_signals
         self._started = time.monotonic()
         self.log = logging.getLogger(f"scout.{service}")
+        self._drop_rng = random.Random(bus.drop_seed)
 
     # -- lifecycle ------------------------------------------------------------------------------------------------
     def __enter__(self) -> Node:
@@ -282,8 +293,13 @@ class Node:
         """Call ``callback(msg)`` on Zenoh's thread for every valid message on ``rel`` (keep it short)."""
         spec = K.KEYS[rel]
 
+        lossy = self.bus.drop_rate > 0 and rel in self.bus.drop_keys
+
         def on_sample(sample: zenoh.Sample) -> None:
             self.count(f"rx.{rel}")
+            if lossy and self._drop_rng.random() < self.bus.drop_rate:
+                self.count(f"fault_dropped.{rel}")
+                return
             msg = self._decode(rel, spec.message, sample.payload.to_bytes(), spec.max_bytes)
             if msg is not None:
                 self._guarded(f"sub.{rel}", callback, msg)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 
@@ -135,3 +136,17 @@ def test_mailbox_keeps_the_newest_and_counts_the_rest() -> None:
 def test_publisher_refuses_the_wrong_type(client: Node) -> None:
     with pytest.raises(TypeError, match="carries Goal"):
         client.publisher(K.GOAL).put(SAMPLES[K.MISSION_COMMAND])  # type: ignore[arg-type]
+
+
+def test_fault_injection_drops_the_configured_share(bus: LoopbackBus, client: Node) -> None:
+    lossy = dataclasses.replace(bus.peer_config(), drop_rate=0.5, drop_keys=[K.GOAL], drop_seed=1)
+    got: list[int] = []
+    with Node("svc", lossy, handle_signals=False) as svc:
+        svc.subscribe(K.GOAL, lambda msg: got.append(msg.goal_id))
+        pub = client.publisher(K.GOAL)
+        assert _matched(pub)
+        for i in range(200):
+            pub.put(m.Goal(goal_id=i, x_m=0.0, y_m=0.0, yaw_rad=0.0))
+        assert wait_until(lambda: svc.counters[f"rx.{K.GOAL}"] == 200, timeout_s=10.0)
+        assert len(got) + svc.counters[f"fault_dropped.{K.GOAL}"] == 200
+        assert 70 < len(got) < 130  # binomial(200, 0.5): far outside this is a broken knob
