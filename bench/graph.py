@@ -1,0 +1,160 @@
+"""Graph service benchmark: median time to integrate one frame's observations at the paper's scale (13 objects,
+640x480) and with 500 nodes in the graph, the TSDF step timed on its own, and the state write.
+
+Run: ``.venv/bin/python bench/graph.py [--frames 20]``. Prints figures, then one line of JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from common.geometry import PinholeIntrinsics, camera_pose
+from common.messages import Observation
+from services.graph.core import Psgg, Vocab
+from services.graph.params import PsggParams, TsdfParams
+from services.graph.persist import dump_state
+from services.graph.synthetic import box_surface, observation
+from services.graph.tsdf import TsdfMap
+
+DIM = 512  # CLIP ViT-B embedding size
+RNG = np.random.default_rng(0)
+
+
+def unit_rows(n: int) -> np.ndarray:
+    v = RNG.normal(size=(n, DIM))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def paper_scene(step_m: float = 0.005) -> list[tuple[np.ndarray, int]]:
+    """13 objects: a 1.3 m two-board shelf, 10 objects on it, a tray on the floor with a lamp. A 5 mm point grid is
+    about what a 640x480 view of them back-projects to; 1 cm is what a perception stage that downsamples before
+    DBSCAN sends."""
+    objs = [(np.concatenate([box_surface((0, 0, 0), (1.3, 0.4, 0.9), faces=("y-", "x-", "x+"), step_m=step_m),
+                             box_surface((0, 0, 0.39), (1.3, 0.4, 0.4), faces=("z+",), step_m=step_m),
+                             box_surface((0, 0, 0.79), (1.3, 0.4, 0.8), faces=("z+",), step_m=step_m)]), 0)]
+    for k in range(10):
+        x = 0.06 + 0.25 * (k % 5)
+        z = 0.4 if k < 5 else 0.8
+        objs.append((box_surface((x, 0.1, z), (x + 0.1, 0.2, z + 0.12), step_m=step_m), k + 1))
+    objs.append((box_surface((2.0, 0.0, 0.0), (2.4, 0.3, 0.06), step_m=step_m), 11))
+    objs.append((box_surface((2.15, 0.1, 0.02), (2.25, 0.2, 0.35), step_m=step_m), 12))
+    return objs
+
+
+def grid_scene(n: int) -> list[tuple[np.ndarray, int]]:
+    """``n`` 10 cm objects on a floor-sized grid, 30 cm apart (1 cm point grid)."""
+    cols = int(np.ceil(np.sqrt(n)))
+    out = []
+    for k in range(n):
+        x, y = 0.3 * (k % cols), 0.3 * (k // cols)
+        out.append((box_surface((x, y, 0.0), (x + 0.1, y + 0.1, 0.1), step_m=0.01), k))
+    return out
+
+
+def frame_obs(scene: list[tuple[np.ndarray, int]], idx: list[int], F: np.ndarray, T: np.ndarray
+              ) -> list[Observation]:
+    out = []
+    for i in idx:
+        pts, k = scene[i]
+        noisy = pts + RNG.normal(0, 0.003, pts.shape)
+        f = F[k] + RNG.normal(0, 0.2 / np.sqrt(DIM), DIM)
+        out.append(observation(noisy, f, T[k]))
+    return out
+
+
+def time_integrate(g: Psgg, frames: list[list[Observation]], first_id: int) -> list[float]:
+    times = []
+    for t, obs in enumerate(frames):
+        t0 = time.perf_counter()
+        g.integrate(obs, frame_id=first_id + t, camera_xy=(0.6, -1.5))
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def bench_paper(n_frames: int, step_m: float) -> dict[str, float]:
+    scene = paper_scene(step_m)
+    F, T = unit_rows(13), unit_rows(13)
+    vocab = Vocab.create(vocabulary_id="v", model_id="bench", labels=[f"c{i}" for i in range(13)], embeddings=T)
+    g = Psgg(PsggParams(), vocab)
+    frames = [frame_obs(scene, list(range(13)), F, T) for _ in range(n_frames)]
+    times = time_integrate(g, frames, 0)
+    t0 = time.perf_counter()
+    blob = dump_state(g, version=1, stamp_s=0.0)
+    dump_s = time.perf_counter() - t0
+    return {"paper_integrate_ms_median": 1e3 * statistics.median(times[1:]), "paper_first_frame_ms": 1e3 * times[0],
+            "paper_nodes": len(g.nodes), "paper_points_per_obs": int(np.mean([len(o.points) for o in frames[0]])),
+            "paper_state_bytes": len(blob), "paper_state_dump_ms": 1e3 * dump_s}
+
+
+def bench_nodes(n_nodes: int, n_frames: int) -> dict[str, float]:
+    scene = grid_scene(n_nodes)
+    F, T = unit_rows(n_nodes), unit_rows(13)
+    T_obj = T[np.arange(n_nodes) % 13]
+    vocab = Vocab.create(vocabulary_id="v", model_id="bench", labels=[f"c{i}" for i in range(13)], embeddings=T)
+    g = Psgg(PsggParams(), vocab)
+    for s in range(0, n_nodes, 50):  # populate the graph
+        idx = list(range(s, min(n_nodes, s + 50)))
+        g.integrate(frame_obs(scene, idx, F, T_obj), frame_id=-1 - s, camera_xy=(0, -1))
+    frames = []
+    for _ in range(n_frames):
+        start = int(RNG.integers(0, n_nodes - 13))
+        frames.append(frame_obs(scene, list(range(start, start + 13)), F, T_obj))
+    times = time_integrate(g, frames, 10_000)
+    t0 = time.perf_counter()
+    blob = dump_state(g, version=1, stamp_s=0.0)
+    dump_s = time.perf_counter() - t0
+    return {"integrate_ms_median": 1e3 * statistics.median(times), "nodes": len(g.nodes),
+            "state_bytes": len(blob), "state_dump_ms": 1e3 * dump_s}
+
+
+def bench_tsdf(n_frames: int) -> dict[str, float]:
+    intr = PinholeIntrinsics.from_fov(width=640, height=480, fov_y_rad=np.deg2rad(58))
+    tsdf = TsdfMap(TsdfParams())
+    yy, xx = np.mgrid[0:480, 0:640]
+    times = []
+    for t in range(n_frames):
+        depth = (2.0 + 0.3 * np.sin(xx / 60.0 + t) + 0.2 * (yy / 480)).astype(np.float32)
+        T = camera_pose(x_m=0.1 * t, y_m=-1.5, yaw_rad=np.pi / 2, height_m=1.2, pitch_rad=0.3)
+        t0 = time.perf_counter()
+        tsdf.integrate(depth, intr, T)
+        times.append(time.perf_counter() - t0)
+    return {"tsdf_ms_median": 1e3 * statistics.median(times[1:]), "tsdf_blocks": tsdf.n_blocks,
+            "tsdf_voxel_m": tsdf.p.voxel_m}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--frames", type=int, default=20)
+    args = ap.parse_args()
+    out: dict[str, float] = {}
+    for tag, step_m in (("", 0.005), ("_1cm", 0.01)):
+        r = {k.replace("paper_", f"paper{tag}_"): v for k, v in bench_paper(args.frames, step_m).items()}
+        out.update(r)
+        print(f"paper scale (13 objects, {step_m * 1e3:.0f} mm grid, ~{r[f'paper{tag}_points_per_obs']} points/obs): "
+              f"integrate median {r[f'paper{tag}_integrate_ms_median']:.1f} ms/frame (first frame "
+              f"{r[f'paper{tag}_first_frame_ms']:.1f} ms), state {r[f'paper{tag}_state_bytes'] / 1e6:.2f} MB packed in "
+              f"{r[f'paper{tag}_state_dump_ms']:.1f} ms")
+    for n in (100, 250, 500):
+        r = bench_nodes(n, args.frames)
+        out[f"n{n}_integrate_ms_median"] = r["integrate_ms_median"]
+        out[f"n{n}_state_dump_ms"] = r["state_dump_ms"]
+        out[f"n{n}_state_bytes"] = r["state_bytes"]
+        print(f"{r['nodes']} nodes, 13 observed per frame: integrate median {r['integrate_ms_median']:.1f} ms/frame, "
+              f"state {r['state_bytes'] / 1e6:.2f} MB packed in {r['state_dump_ms']:.1f} ms")
+    out.update(bench_tsdf(args.frames))
+    print(f"TSDF (640x480, {out['tsdf_voxel_m']} m voxels): median {out['tsdf_ms_median']:.1f} ms/frame, "
+          f"{out['tsdf_blocks']} blocks")
+    print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,565 @@
+"""The pure PSGG core: temporal instance association, 3D fusion, Bayesian semantic belief, view history, edges and
+the graph-level duplicate merge (paper, section "Probabilistic Scene Graph Generator").
+
+Notation follows the paper: observation d (``Observation``) with support points, f_vis and f_text; node o_i with
+aggregated embeddings, belief p_i^t over the vocabulary L (text embeddings e_c), entropy H_i^t and view history H_i.
+No bus, no files, no environment: the service binding lives in ``services/graph/node.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.messages import GraphEdge, GraphNode, Observation, QueryMatch, SceneGraph
+from services.graph import edges as edge_rules
+from services.graph.params import PsggParams
+
+# ---------------------------------------------------------------------------------------------------------------
+# Formulas (each unit-tested on hand-computed values)
+
+
+def l2_normalize(v: np.ndarray) -> np.ndarray:
+    """``v / ||v||`` (float64); a zero vector stays zero."""
+    v = np.asarray(v, dtype=np.float64)
+    n = float(np.linalg.norm(v))
+    return v / n if n > 0 else v.copy()
+
+
+def cosine(a: np.ndarray, b: np.ndarray) -> float:
+    """sim(a, b) = a.b / (|a| |b|), 0 when either is zero."""
+    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    if na == 0 or nb == 0:
+        return 0.0
+    return float(np.dot(np.asarray(a, np.float64), np.asarray(b, np.float64)) / (na * nb))
+
+
+def association_score(s_sp: float, s_vis: float, s_text: float, p: PsggParams) -> float:
+    """A(d, o_i) = l_sp S_sp + l_vis S_vis + l_text S_text."""
+    return p.lambda_sp * s_sp + p.lambda_vis * s_vis + p.lambda_text * s_text
+
+
+_KEY_OFFSET = 1 << 20  # voxel indices in [-2^20, 2^20) per axis pack into one int64
+
+
+def _raw_keys(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    idx = np.floor(np.asarray(points, np.float64) / voxel_m).astype(np.int64) + _KEY_OFFSET
+    return (idx[:, 0] << 42) | (idx[:, 1] << 21) | idx[:, 2]
+
+
+def voxel_keys(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    """Sorted unique int64 keys of the voxels (edge ``voxel_m``) that hold ``points``."""
+    return np.unique(_raw_keys(points, voxel_m))
+
+
+def boxes_intersect(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray,
+                    margin_m: float = 0.0) -> bool:
+    """3D axis-aligned box intersection check, both boxes grown by ``margin_m``."""
+    return bool(np.all(min_a - margin_m <= max_b + margin_m) and np.all(min_b - margin_m <= max_a + margin_m))
+
+
+def spatial_overlap(points_d: np.ndarray, node_keys: np.ndarray, voxel_m: float) -> float:
+    """Overlap ratio of support points: the fraction of d's points lying in a voxel that holds points of o_i
+    (``node_keys`` from ``voxel_keys``). The caller applies the 3D box intersection check first (S_sp = 0 if it
+    fails)."""
+    if len(points_d) == 0:
+        return 0.0
+    keys, counts = np.unique(_raw_keys(points_d, voxel_m), return_counts=True)
+    return overlap_from_keys(keys, counts, node_keys)
+
+
+def overlap_from_keys(obs_keys: np.ndarray, obs_counts: np.ndarray, node_keys: np.ndarray) -> float:
+    """``spatial_overlap`` from d's unique voxel keys and their point counts (computed once per observation)."""
+    if len(node_keys) == 0 or len(obs_keys) == 0:
+        return 0.0
+    pos = np.minimum(np.searchsorted(node_keys, obs_keys), len(node_keys) - 1)
+    return float(obs_counts[node_keys[pos] == obs_keys].sum() / obs_counts.sum())
+
+
+def count_weighted_embedding(f_node: np.ndarray, n_node: int, f_new: np.ndarray, n_new: int = 1) -> np.ndarray:
+    """Detection-count-weighted average (n_o f_o + n_d f_d) / (n_o + n_d), then l2-normalised."""
+    return l2_normalize((n_node * np.asarray(f_node, np.float64) + n_new * np.asarray(f_new, np.float64))
+                        / (n_node + n_new))
+
+
+def in_frame_belief(f: np.ndarray, label_embeddings: np.ndarray, tau: float) -> np.ndarray:
+    """q_i^t(c) = exp(tau sim(f, e_c)) / sum_c' exp(tau sim(f, e_c')), the in-frame belief (rows of
+    ``label_embeddings`` are the e_c)."""
+    return np.exp(log_in_frame_belief(f, label_embeddings, tau))
+
+
+def log_in_frame_belief(f: np.ndarray, label_embeddings: np.ndarray, tau: float) -> np.ndarray:
+    """log q_i^t(c), computed stably (log-sum-exp)."""
+    E = np.asarray(label_embeddings, np.float64)
+    norms = np.linalg.norm(E, axis=1)
+    norms[norms == 0] = 1.0
+    sims = np.einsum("cd,d->c", E / norms[:, None], l2_normalize(f))
+    z = tau * sims
+    return z - _logsumexp(z)
+
+
+def _logsumexp(z: np.ndarray) -> float:
+    m = float(np.max(z))
+    return m + math.log(float(np.sum(np.exp(z - m))))
+
+
+def log_bayes_update(log_prior: np.ndarray, log_q: np.ndarray) -> np.ndarray:
+    """log p_i^t = log(p^{t-1} q / sum_c' p^{t-1}(c') q(c')); log space so that confident beliefs do not
+    underflow to 0/0."""
+    z = np.asarray(log_prior, np.float64) + np.asarray(log_q, np.float64)
+    return z - _logsumexp(z)
+
+
+def bayes_update(prior: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """p_i^t(c) = p_i^{t-1}(c) q_i^t(c) / sum_c' p_i^{t-1}(c') q_i^t(c') (multiplicative Bayesian fusion)."""
+    with np.errstate(divide="ignore"):
+        return np.exp(log_bayes_update(np.log(prior), np.log(q)))
+
+
+def shannon_entropy(p: np.ndarray) -> float:
+    """H = -sum_c p(c) log p(c) (natural log; 0 log 0 = 0)."""
+    p = np.asarray(p, np.float64)
+    nz = p[p > 0]
+    return float(-np.sum(nz * np.log(nz)))
+
+
+def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    """One point per occupied voxel (the centroid of the voxel's points), float32, in voxel-key order."""
+    pts = np.asarray(points, np.float64)
+    if len(pts) == 0:
+        return np.zeros((0, 3), np.float32)
+    uniq, inverse, counts = np.unique(_raw_keys(pts, voxel_m), return_inverse=True, return_counts=True)
+    out = np.empty((len(uniq), 3), np.float32)
+    for axis in range(3):
+        out[:, axis] = np.bincount(inverse, weights=pts[:, axis], minlength=len(uniq)) / counts
+    return out
+
+
+def bounded_downsample(points: np.ndarray, voxel_m: float, max_points: int) -> tuple[np.ndarray, float]:
+    """Voxel-downsample, doubling the voxel size until at most ``max_points`` remain; returns (points, voxel_m)."""
+    out = voxel_downsample(points, voxel_m)
+    while len(out) > max_points:
+        voxel_m *= 2.0
+        out = voxel_downsample(out, voxel_m)
+    return out, voxel_m
+
+
+def greedy_one_to_one(scores: np.ndarray, threshold: float) -> dict[int, int]:
+    """One-to-one assignment of observations (rows) to nodes (columns): repeatedly take the highest remaining
+    A(d, o) above ``threshold`` whose row and column are both free. So each observation merges into its best
+    available node, and no two observations of one frame merge into the same node."""
+    out: dict[int, int] = {}
+    if scores.size == 0:
+        return out
+    rows, cols = np.nonzero(scores > threshold)
+    order = np.argsort(-scores[rows, cols], kind="stable")
+    used_cols: set[int] = set()
+    for k in order:
+        r, c = int(rows[k]), int(cols[k])
+        if r in out or c in used_cols:
+            continue
+        out[r] = c
+        used_cols.add(c)
+    return out
+
+
+def box_iou(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> float:
+    """vol(a & b) / vol(a | b) of two axis-aligned boxes."""
+    inter = float(np.prod(np.clip(np.minimum(max_a, max_b) - np.maximum(min_a, min_b), 0, None)))
+    union = float(np.prod(max_a - min_a) + np.prod(max_b - min_b)) - inter
+    return inter / union if union > 0 else 0.0
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# State
+
+
+@dataclass(kw_only=True)
+class Vocab:
+    """The label vocabulary L with text embeddings e_c (rows, l2-normalised) from one text model."""
+
+    vocabulary_id: str
+    model_id: str
+    labels: list[str]
+    embeddings: np.ndarray  # (|L|, D) float64
+
+    @classmethod
+    def create(cls, *, vocabulary_id: str, model_id: str, labels: list[str], embeddings: np.ndarray) -> Vocab:
+        """Build from raw embeddings (normalised here)."""
+        E = np.array(embeddings, dtype=np.float64)
+        if E.ndim != 2 or E.shape[0] != len(labels) or E.shape[1] == 0:
+            raise ValueError(f"{E.shape} embeddings for {len(labels)} labels")
+        norms = np.linalg.norm(E, axis=1)
+        if np.any(norms == 0):
+            raise ValueError("a label embedding is zero")
+        return cls(vocabulary_id=vocabulary_id, model_id=model_id, labels=list(labels), embeddings=E / norms[:, None])
+
+    @property
+    def dim(self) -> int:
+        return int(self.embeddings.shape[1])
+
+
+@dataclass(kw_only=True)
+class ObjectNode:
+    """A persistent object hypothesis o_i with its fused geometry, embeddings, belief and view history."""
+
+    node_id: int
+    points: np.ndarray  # (N, 3) float32, voxel-downsampled support points
+    voxel_m: float  # current downsampling size of ``points``
+    f_vis: np.ndarray  # aggregated, l2-normalised
+    f_text: np.ndarray
+    n_detections: int
+    log_belief: np.ndarray  # log p_i^t over the vocabulary
+    views: list[tuple[int, float, float]] = field(default_factory=list)  # (frame_id, camera x, camera y) per frame
+    first_frame_id: int = -1
+    last_frame_id: int = -1
+    box_min: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    box_max: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    keys: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # overlap voxels (cache)
+
+    @property
+    def center(self) -> np.ndarray:
+        """Centre of the refit box."""
+        return (self.box_min + self.box_max) / 2.0
+
+    @property
+    def belief(self) -> np.ndarray:
+        """p_i^t (probabilities over the vocabulary)."""
+        return np.exp(self.log_belief)
+
+    @property
+    def entropy(self) -> float:
+        """H_i^t of the belief."""
+        return shannon_entropy(self.belief)
+
+    def bearings_rad(self) -> np.ndarray:
+        """View history H_i: node-centre-to-camera bearing atan2(y_cam - y_i, x_cam - x_i) for each observing
+        frame (computed from the current centre, so refits do not leave stale angles)."""
+        c = self.center
+        return np.array([math.atan2(y - c[1], x - c[0]) for _, x, y in self.views], dtype=np.float64)
+
+    def refit(self, overlap_voxel_m: float) -> None:
+        """Refit the box and centre to the support points; refresh the S_sp voxel cache."""
+        pts = self.points.astype(np.float64)
+        self.box_min, self.box_max = pts.min(axis=0), pts.max(axis=0)
+        self.keys = voxel_keys(pts, overlap_voxel_m)
+
+
+@dataclass
+class IntegrationReport:
+    """What one ``integrate`` call did: ids created and updated, duplicates merged, observations refused."""
+
+    frame_id: int
+    created: list[int] = field(default_factory=list)
+    updated: list[int] = field(default_factory=list)
+    merged: list[tuple[int, int]] = field(default_factory=list)  # (kept, removed)
+    rejected: list[tuple[int, str]] = field(default_factory=list)  # (observation index, reason)
+
+
+def check_observation(obs: Observation, vocab: Vocab) -> str | None:
+    """Reason why ``obs`` cannot be integrated with ``vocab``, or None when it can (the bus already refused
+    NaN, empty and mis-shaped arrays)."""
+    if obs.f_vis.shape[0] != vocab.dim or obs.f_text.shape[0] != vocab.dim:
+        return (f"embedding sizes f_vis {obs.f_vis.shape[0]} / f_text {obs.f_text.shape[0]} do not match the "
+                f"vocabulary's {vocab.dim}")
+    if obs.label_scores is not None and obs.label_scores.shape[0] != len(vocab.labels):
+        return f"{obs.label_scores.shape[0]} label scores for {len(vocab.labels)} labels"
+    if not np.all(np.isfinite(obs.points)):
+        return "support points contain NaN or infinite values"
+    if np.linalg.norm(obs.f_vis) == 0 or np.linalg.norm(obs.f_text) == 0:
+        return "zero embedding"
+    return None
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The generator
+
+
+class Psgg:
+    """Probabilistic scene graph generator: G_{t-1} + D_t -> G_t."""
+
+    def __init__(self, params: PsggParams, vocab: Vocab | None = None) -> None:
+        self.p = params
+        self.vocab = vocab
+        self.nodes: dict[int, ObjectNode] = {}
+        self.edges: list[tuple[int, int, str]] = []
+        self.next_node_id = 0
+        self.frames_integrated = 0
+        self.last_frame_id = -1
+        self.integrated_frame_ids: set[int] = set()
+
+    # -- vocabulary ---------------------------------------------------------------------------------------------
+    def set_vocabulary(self, vocab: Vocab) -> None:
+        """Switch to ``vocab``. Beliefs keep the mass of labels present in both; labels new to the graph start at
+        the mean of the kept probabilities (uniform when none are kept), then each belief is renormalised."""
+        old = self.vocab
+        self.vocab = vocab
+        if old is None or old.labels == vocab.labels:
+            return
+        index = {c: i for i, c in enumerate(old.labels)}
+        for node in self.nodes.values():
+            p_old = node.belief
+            kept = [p_old[index[c]] for c in vocab.labels if c in index]
+            fill = float(np.mean(kept)) if kept and sum(kept) > 0 else 1.0
+            p_new = np.array([p_old[index[c]] if c in index else fill for c in vocab.labels], dtype=np.float64)
+            if p_new.sum() <= 0:
+                p_new = np.ones(len(vocab.labels))
+            with np.errstate(divide="ignore"):
+                node.log_belief = np.log(p_new / p_new.sum())
+        if old.dim != vocab.dim:
+            # Embeddings from another model live in another space: the aggregates restart from the next detection.
+            for node in self.nodes.values():
+                node.f_vis = np.zeros(vocab.dim)
+                node.f_text = np.zeros(vocab.dim)
+
+    # -- one frame ----------------------------------------------------------------------------------------------
+    def integrate(self, observations: list[Observation], *, frame_id: int, camera_xy: tuple[float, float]
+                  ) -> IntegrationReport:
+        """Integrate the frame's observations D_t: associate (one-to-one), fuse, update beliefs, record the view,
+        merge duplicates and refresh the edges. ``camera_xy`` is the camera position for the view history."""
+        if self.vocab is None:
+            raise RuntimeError("no vocabulary: call set_vocabulary first")
+        vocab = self.vocab
+        report = IntegrationReport(frame_id=frame_id)
+        valid: list[Observation] = []
+        for j, obs in enumerate(observations):
+            reason = check_observation(obs, vocab)
+            if reason is None:
+                valid.append(obs)
+            else:
+                report.rejected.append((j, reason))
+
+        # d's support points are voxel-downsampled once (as they will be stored): S_sp and fusion use these
+        down = [voxel_downsample(o.points, self.p.point_voxel_m) for o in valid]
+        assignment = greedy_one_to_one(self.association_matrix(valid, points=down), self.p.association_threshold)
+        node_ids = list(self.nodes)
+        frame_obs: dict[int, list[Observation]] = {}  # D_i^t
+        for j, obs in enumerate(valid):
+            if j in assignment:
+                node = self.nodes[node_ids[assignment[j]]]
+                self._fuse(node, obs, down[j])
+                report.updated.append(node.node_id)
+            else:
+                node = self._new_node(obs, down[j], vocab, frame_id=frame_id)
+                report.created.append(node.node_id)
+            frame_obs.setdefault(node.node_id, []).append(obs)
+
+        for node_id, obs_list in frame_obs.items():
+            node = self.nodes[node_id]
+            # f_i^t = mean f_vis over D_i^t; posterior = prior * q normalised
+            f_t = np.mean([np.asarray(o.f_vis, np.float64) for o in obs_list], axis=0)
+            node.log_belief = log_bayes_update(node.log_belief, log_in_frame_belief(f_t, vocab.embeddings, self.p.tau))
+            node.views.append((frame_id, float(camera_xy[0]), float(camera_xy[1])))
+            if len(node.views) > self.p.max_views_per_node:
+                del node.views[: len(node.views) - self.p.max_views_per_node]
+            node.last_frame_id = frame_id
+
+        if self.p.merge_enabled:
+            report.merged = self.merge_duplicates(list(frame_obs))
+        # a merge grew the kept node's box: it is touched too (the removed one's box lies inside it)
+        self.refresh_edges(list(frame_obs) + [keep for keep, _ in report.merged])
+        self.frames_integrated += 1
+        self.last_frame_id = frame_id
+        self.integrated_frame_ids.add(frame_id)
+        return report
+
+    def association_matrix(self, observations: list[Observation], *, points: list[np.ndarray] | None = None
+                           ) -> np.ndarray:
+        """A(d_j, o_i) for every observation (rows) and node (columns, in ``self.nodes`` order); ``points``
+        replaces each observation's support points (the downsampled ones ``integrate`` uses)."""
+        nodes = list(self.nodes.values())
+        A = np.zeros((len(observations), len(nodes)))
+        if not observations or not nodes:
+            return A
+        F_vis = np.stack([n.f_vis for n in nodes])
+        F_text = np.stack([n.f_text for n in nodes])
+        D_vis = np.stack([l2_normalize(o.f_vis) for o in observations])
+        D_text = np.stack([l2_normalize(o.f_text) for o in observations])
+        # Node aggregates are unit (or zero) vectors: dot = cosine. einsum, not BLAS: OpenBLAS's thread wake-up
+        # costs ~15 ms per call on a busy 2-core machine, far more than these small products.
+        S_vis = np.einsum("jd,id->ji", D_vis, F_vis)
+        S_text = np.einsum("jd,id->ji", D_text, F_text)
+        bmin = np.stack([n.box_min for n in nodes]) - self.p.box_margin_m
+        bmax = np.stack([n.box_max for n in nodes]) + self.p.box_margin_m
+        S_sp = np.zeros_like(A)
+        for j, obs in enumerate(observations):
+            pts = np.asarray(obs.points if points is None else points[j], np.float64)
+            omin, omax = pts.min(axis=0) - self.p.box_margin_m, pts.max(axis=0) + self.p.box_margin_m
+            hits = np.nonzero(np.all(omin <= bmax, axis=1) & np.all(bmin <= omax, axis=1))[0]
+            if len(hits):
+                keys, counts = np.unique(_raw_keys(pts, self.p.overlap_voxel_m), return_counts=True)
+                for i in hits:
+                    S_sp[j, i] = overlap_from_keys(keys, counts, nodes[i].keys)
+        return self.p.lambda_sp * S_sp + self.p.lambda_vis * S_vis + self.p.lambda_text * S_text
+
+    def _new_node(self, obs: Observation, points: np.ndarray, vocab: Vocab, *, frame_id: int) -> ObjectNode:
+        points, voxel_m = bounded_downsample(points, self.p.point_voxel_m, self.p.max_points_per_node)
+        node = ObjectNode(
+            node_id=self.next_node_id,
+            points=points,
+            voxel_m=voxel_m,
+            f_vis=l2_normalize(obs.f_vis),
+            f_text=l2_normalize(obs.f_text),
+            n_detections=1,
+            log_belief=np.full(len(vocab.labels), -math.log(len(vocab.labels))),  # uniform prior p^0
+        )
+        node.first_frame_id = frame_id
+        node.refit(self.p.overlap_voxel_m)
+        self.nodes[node.node_id] = node
+        self.next_node_id += 1
+        return node
+
+    def _fuse(self, node: ObjectNode, obs: Observation, points: np.ndarray) -> None:
+        node.points, node.voxel_m = bounded_downsample(
+            np.concatenate([node.points, np.asarray(points, np.float32)]), node.voxel_m,
+            self.p.max_points_per_node)
+        node.f_vis = count_weighted_embedding(node.f_vis, node.n_detections, obs.f_vis)
+        node.f_text = count_weighted_embedding(node.f_text, node.n_detections, obs.f_text)
+        node.n_detections += 1
+        node.refit(self.p.overlap_voxel_m)
+
+    # -- duplicate merge (beyond the paper) ---------------------------------------------------------------------
+    def is_duplicate(self, a: ObjectNode, b: ObjectNode) -> bool:
+        """Geometry and embeddings say a and b are one object: box IoU >= merge_min_iou, cos(f_vis) >=
+        merge_min_vis_cos and cos(f_text) >= merge_min_text_cos."""
+        return (box_iou(a.box_min, a.box_max, b.box_min, b.box_max) >= self.p.merge_min_iou
+                and cosine(a.f_vis, b.f_vis) >= self.p.merge_min_vis_cos
+                and cosine(a.f_text, b.f_text) >= self.p.merge_min_text_cos)
+
+    def merge_duplicates(self, touched: list[int]) -> list[tuple[int, int]]:
+        """Merge nodes touched this frame with any node they duplicate (``is_duplicate``, evaluated for all nodes
+        at once), until none is left; returns (kept id, removed id) pairs. The older (smaller) id is kept."""
+        merged: list[tuple[int, int]] = []
+        queue = [i for i in touched if i in self.nodes]
+        stacked = None
+        while queue:
+            a_id = queue.pop()
+            if a_id not in self.nodes:
+                continue
+            if stacked is None:
+                ids = list(self.nodes)
+                nodes = list(self.nodes.values())
+                stacked = (ids, np.stack([n.box_min for n in nodes]), np.stack([n.box_max for n in nodes]),
+                           np.stack([n.f_vis for n in nodes]), np.stack([n.f_text for n in nodes]))
+            ids, bmin, bmax, fv, ft = stacked
+            a = self.nodes[a_id]
+            inter = np.prod(np.clip(np.minimum(bmax, a.box_max) - np.maximum(bmin, a.box_min), 0, None), axis=1)
+            union = np.prod(bmax - bmin, axis=1) + float(np.prod(a.box_max - a.box_min)) - inter
+            with np.errstate(divide="ignore", invalid="ignore"):
+                iou = np.where(union > 0, inter / union, 0.0)
+            # aggregates are unit (or zero) vectors: dot products are the cosines
+            cos_vis = np.einsum("id,d->i", fv, l2_normalize(a.f_vis))
+            cos_text = np.einsum("id,d->i", ft, l2_normalize(a.f_text))
+            dup = ((iou >= self.p.merge_min_iou) & (cos_vis >= self.p.merge_min_vis_cos)
+                   & (cos_text >= self.p.merge_min_text_cos))
+            for k in np.nonzero(dup)[0]:
+                b_id = ids[int(k)]
+                if b_id == a_id or b_id not in self.nodes:
+                    continue
+                b = self.nodes[b_id]
+                keep, drop = (a, b) if a_id < b_id else (b, a)
+                self.merge_nodes(keep, drop)
+                merged.append((keep.node_id, drop.node_id))
+                queue.append(keep.node_id)
+                stacked = None
+                break
+        return merged
+
+    def merge_nodes(self, keep: ObjectNode, drop: ObjectNode) -> None:
+        """Fold ``drop`` into ``keep``: points united, embeddings count-weighted, evidence multiplied (both beliefs
+        started from the same uniform prior from disjoint detections, so p ∝ p_keep p_drop), views united."""
+        keep.points, keep.voxel_m = bounded_downsample(
+            np.concatenate([keep.points, drop.points]), max(keep.voxel_m, drop.voxel_m), self.p.max_points_per_node)
+        keep.f_vis = count_weighted_embedding(keep.f_vis, keep.n_detections, drop.f_vis, drop.n_detections)
+        keep.f_text = count_weighted_embedding(keep.f_text, keep.n_detections, drop.f_text, drop.n_detections)
+        keep.n_detections += drop.n_detections
+        n_labels = len(keep.log_belief)
+        # p_keep p_drop / p^0 with p^0 uniform: the uniform factor cancels in the normalisation
+        keep.log_belief = log_bayes_update(keep.log_belief, drop.log_belief + math.log(n_labels))
+        seen = {f for f, _, _ in keep.views}
+        keep.views = sorted(keep.views + [v for v in drop.views if v[0] not in seen])[-self.p.max_views_per_node:]
+        keep.last_frame_id = max(keep.last_frame_id, drop.last_frame_id)
+        keep.refit(self.p.overlap_voxel_m)
+        del self.nodes[drop.node_id]
+
+    # -- edges --------------------------------------------------------------------------------------------------
+    def refresh_edges(self, touched: list[int] | None = None) -> None:
+        """Recompute E_t from the updated boxes (rules in ``services/graph/edges.py``). With ``touched`` (node ids
+        changed this frame), only edges within ``dirty_radius_m`` of them are recomputed; None recomputes all."""
+        nodes = list(self.nodes.values())
+        if not nodes:
+            self.edges = []
+            return
+        bmin = np.array([n.box_min for n in nodes]).reshape(-1, 3)
+        bmax = np.array([n.box_max for n in nodes]).reshape(-1, 3)
+        index = {n.node_id: k for k, n in enumerate(nodes)}
+        dirty = previous = None
+        if touched is not None:
+            t_idx = [index[i] for i in touched if i in index]
+            previous = [(index[s], index[t], r) for s, t, r in self.edges if s in index and t in index]
+            dirty = np.zeros(len(nodes), dtype=bool)
+            if t_idx:
+                gap = np.maximum(bmin[None, :, :] - bmax[t_idx][:, None, :], bmin[t_idx][:, None, :] - bmax[None, :, :])
+                dist = np.linalg.norm(np.clip(gap, 0.0, None), axis=2)
+                dirty = np.any(dist <= edge_rules.dirty_radius_m(self.p), axis=0)
+        found = edge_rules.compute_edges(bmin, bmax, [n.points for n in nodes], self.p, dirty=dirty,
+                                         previous=previous)
+        out = []
+        for i, j, rel in found:
+            s, t = nodes[i].node_id, nodes[j].node_id
+            out.append((min(s, t), max(s, t), rel) if rel == "next_to" else (s, t, rel))
+        self.edges = sorted(out, key=lambda e: (e[2], e[0], e[1]))
+
+    # -- outputs ------------------------------------------------------------------------------------------------
+    def to_message(self, *, version: int, frame_id: int, stamp_s: float) -> SceneGraph:
+        """The graph as a ``SceneGraph`` message (labels = vocabulary order, belief in that order)."""
+        labels = list(self.vocab.labels) if self.vocab is not None else []
+        nodes = []
+        for n in sorted(self.nodes.values(), key=lambda n: n.node_id):
+            belief = n.belief
+            nodes.append(GraphNode(
+                node_id=n.node_id,
+                label=labels[int(np.argmax(belief))] if labels else "",
+                center=n.center.astype(np.float64),
+                box_min=n.box_min.astype(np.float64),
+                box_max=n.box_max.astype(np.float64),
+                belief=belief,
+                entropy=shannon_entropy(belief),
+                n_detections=n.n_detections,
+                bearings_rad=n.bearings_rad(),
+                last_frame_id=n.last_frame_id,
+                n_points=len(n.points),
+            ))
+        edges = [GraphEdge(source=s, target=t, relation=r) for s, t, r in self.edges]
+        return SceneGraph(version=version, frame_id=frame_id, stamp_s=stamp_s, labels=labels, nodes=nodes,
+                          edges=edges, frames_integrated=self.frames_integrated)
+
+    def query(self, text: str, *, top_k: int, embedding: np.ndarray | None = None) -> list[QueryMatch]:
+        """Nodes that best match a free-text query, best first. Score: the belief mass on vocabulary labels named in
+        ``text`` (whole words, case-insensitive); with an ``embedding`` of the text (same space as the vocabulary),
+        w * that mass + (1 - w) * cos(embedding, node text embedding), w = query_belief_weight. Nodes scoring <= 0
+        are left out."""
+        if self.vocab is None or not self.nodes:
+            return []
+        lowered = text.lower()
+        matched = [i for i, c in enumerate(self.vocab.labels)
+                   if re.search(r"(?<!\w)" + re.escape(c.lower()) + r"(?!\w)", lowered)]
+        if embedding is not None and embedding.shape[0] != self.vocab.dim:
+            raise ValueError(f"query embedding has {embedding.shape[0]} values, the vocabulary {self.vocab.dim}")
+        scored = []
+        for n in self.nodes.values():
+            mass = float(n.belief[matched].sum()) if matched else 0.0
+            if embedding is None:
+                score = mass
+            else:
+                w = self.p.query_belief_weight
+                score = w * mass + (1 - w) * cosine(embedding, n.f_text)
+            if score > 0:
+                scored.append((score, n))
+        scored.sort(key=lambda s: (-s[0], s[1].node_id))
+        labels = self.vocab.labels
+        return [QueryMatch(node_id=n.node_id, label=labels[int(np.argmax(n.log_belief))], score=float(s),
+                           center=n.center.astype(np.float64)) for s, n in scored[:top_k]]

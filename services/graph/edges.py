@@ -1,0 +1,183 @@
+"""Edge rules of the scene graph E_t: a geometric classification of the updated axis-aligned 3D boxes (z up), with
+the support points used where a box alone cannot tell (a shelf's box holds everything on its boards).
+
+For subject a and object b (thresholds are ``PsggParams`` fields):
+
+- ``on`` (a -> b, physical support), all of:
+  area(xy_a & xy_b) / area(xy_a) >= on_min_xy_overlap; area(xy_b) >= area(xy_a) (the support is at least as wide);
+  b's box reaches below a's bottom by on_min_below_m; and at least on_min_support_points of b's support points lie
+  in a's xy footprint grown by on_footprint_margin_m, within on_max_gap_m of a's bottom height (a supporting
+  surface of b at a's bottom: a board of a shelf, a box top, a tray floor). One support per subject: the
+  narrowest qualifying b.
+- ``inside`` (a -> b, containment), when a is not on anything: vol(a & b) / vol(a) >= inside_min_ratio and
+  vol(a) <= inside_max_volume_ratio vol(b). One container per subject: the smallest.
+- ``belong`` (a -> b, part of a whole), when a is neither on nor inside anything: vol(a) <= belong_max_volume_ratio
+  vol(b), vol(a & grow(b, belong_margin_m)) / vol(a) >= inside_min_ratio (a is at b's surface) and a's bottom is
+  above b's bottom by belong_margin_m (a handle, not a thing standing beside b). One whole per subject: the smallest.
+- ``next_to`` (undirected, one edge per pair with source < target in node order): box-to-box distance <=
+  next_to_max_gap_m; no on/inside/belong edge between the two; their height intervals overlap (when
+  next_to_require_z_overlap); and no third object lies between them: the segment joining the two centres crosses
+  no other box, except boxes that support, contain or own either of the two and boxes that hold either centre.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.graph.params import PsggParams
+
+_MIN_EXTENT_M = 1e-3  # flat observations (one visible face) still get a volume
+
+
+def _extent(bmin: np.ndarray, bmax: np.ndarray) -> np.ndarray:
+    return np.maximum(bmax - bmin, _MIN_EXTENT_M)
+
+
+def box_gap(bmin: np.ndarray, bmax: np.ndarray) -> np.ndarray:
+    """(N, N) Euclidean distance between boxes (0 when they touch or overlap)."""
+    d = np.maximum(bmin[None, :, :] - bmax[:, None, :], bmin[:, None, :] - bmax[None, :, :])
+    return np.linalg.norm(np.clip(d, 0.0, None), axis=2)
+
+
+def segments_hit_boxes(p0: np.ndarray, p1: np.ndarray, bmin: np.ndarray, bmax: np.ndarray) -> np.ndarray:
+    """(P, N) whether segment k (p0[k] -> p1[k]) crosses box i (slab test, closed boxes)."""
+    d = (p1 - p0)[:, None, :]
+    o = p0[:, None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (bmin[None, :, :] - o) / d
+        t2 = (bmax[None, :, :] - o) / d
+    parallel = np.abs(d) < 1e-12
+    inside_slab = (o >= bmin[None]) & (o <= bmax[None])
+    t_lo = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2))
+    t_hi = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2))
+    enter = np.max(t_lo, axis=2)
+    leave = np.min(t_hi, axis=2)
+    return (leave >= np.maximum(enter, 0.0)) & (enter <= 1.0)
+
+
+def support_points(points_b: np.ndarray, a_min: np.ndarray, a_max: np.ndarray, p: PsggParams) -> int:
+    """How many of b's points lie at a's bottom level inside a's xy footprint grown by on_footprint_margin_m."""
+    m = p.on_footprint_margin_m
+    pts = points_b
+    sel = ((pts[:, 0] >= a_min[0] - m) & (pts[:, 0] <= a_max[0] + m) & (pts[:, 1] >= a_min[1] - m)
+           & (pts[:, 1] <= a_max[1] + m) & (np.abs(pts[:, 2] - a_min[2]) <= p.on_max_gap_m))
+    return int(np.count_nonzero(sel))
+
+
+def dirty_radius_m(p: PsggParams) -> float:
+    """How far (box to box) a changed node can influence edges: beyond it an edge keeps its previous value."""
+    return 2.0 * p.next_to_max_gap_m + max(p.on_footprint_margin_m, p.belong_margin_m, p.on_max_gap_m)
+
+
+def compute_edges(bmin: np.ndarray, bmax: np.ndarray, points: list[np.ndarray], p: PsggParams, *,
+                  dirty: np.ndarray | None = None, previous: list[tuple[int, int, str]] | None = None
+                  ) -> list[tuple[int, int, str]]:
+    """Edges (subject index, object index, relation) among N boxes ``bmin``/``bmax`` (N, 3) with their support
+    points, by the rules in this module's docstring. Indices refer to the input order.
+
+    Incremental use: ``dirty`` (bool N) marks the nodes within ``dirty_radius_m`` of what changed; only their
+    directed edges and the next_to pairs touching them are recomputed (against all nodes), the rest is taken from
+    ``previous`` (same indexing). Cost is then linear in N for a bounded number of dirty nodes."""
+    n = len(bmin)
+    if n < 2:
+        return []
+    bmin = np.asarray(bmin, np.float64)
+    bmax = np.asarray(bmax, np.float64)
+    if dirty is None or previous is None:
+        dirty = np.ones(n, dtype=bool)
+        previous = []
+    subj = np.nonzero(dirty)[0]
+    ext = _extent(bmin, bmax)
+    vol = np.prod(ext, axis=1)
+    area_xy = ext[:, 0] * ext[:, 1]
+    # rows: dirty subjects, columns: every node
+    lo = np.maximum(bmin[subj, None, :], bmin[None, :, :])
+    hi = np.minimum(bmax[subj, None, :], bmax[None, :, :])
+    inter = np.clip(hi - lo, 0.0, None)
+    inter_xy = inter[:, :, 0] * inter[:, :, 1]
+    inter_vol = np.prod(inter, axis=2)
+    not_self = np.ones((len(subj), n), dtype=bool)
+    not_self[np.arange(len(subj)), subj] = False
+    s_min, s_max, s_vol, s_area = bmin[subj], bmax[subj], vol[subj], area_xy[subj]
+
+    edges: list[tuple[int, int, str]] = []
+    strong_target: dict[int, int] = {}  # subject -> its supporter / container / whole
+    for a, b, rel in previous:
+        if rel != "next_to" and not dirty[a]:
+            edges.append((a, b, rel))
+            strong_target[a] = b
+
+    on_geo = (not_self & (inter_xy / s_area[:, None] >= p.on_min_xy_overlap)
+              & (area_xy[None, :] >= s_area[:, None])
+              & (bmin[None, :, 2] < s_min[:, None, 2] - p.on_min_below_m)
+              & (bmax[None, :, 2] >= s_min[:, None, 2] - p.on_max_gap_m))
+    for r, a in enumerate(subj):
+        cands = [b for b in np.nonzero(on_geo[r])[0]
+                 if support_points(points[b], bmin[a], bmax[a], p) >= p.on_min_support_points]
+        if cands:
+            b = int(min(cands, key=lambda k: (area_xy[k], k)))
+            edges.append((int(a), b, "on"))
+            strong_target[int(a)] = b
+
+    inside = (not_self & (inter_vol / s_vol[:, None] >= p.inside_min_ratio)
+              & (s_vol[:, None] <= p.inside_max_volume_ratio * vol[None, :]))
+    for r, a in enumerate(subj):
+        if int(a) in strong_target:
+            continue
+        cands = np.nonzero(inside[r])[0]
+        if len(cands):
+            b = int(min(cands, key=lambda k: (vol[k], k)))
+            edges.append((int(a), b, "inside"))
+            strong_target[int(a)] = b
+
+    g = p.belong_margin_m
+    belong_lo = np.maximum(s_min[:, None, :], bmin[None, :, :] - g)
+    belong_hi = np.minimum(s_max[:, None, :], bmax[None, :, :] + g)
+    inter_grown = np.prod(np.clip(belong_hi - belong_lo, 0.0, None), axis=2)
+    belong = (not_self & (s_vol[:, None] <= p.belong_max_volume_ratio * vol[None, :])
+              & (inter_grown / s_vol[:, None] >= p.inside_min_ratio)
+              & (s_min[:, None, 2] > bmin[None, :, 2] + g))
+    for r, a in enumerate(subj):
+        if int(a) in strong_target:
+            continue
+        cands = np.nonzero(belong[r])[0]
+        if len(cands):
+            b = int(min(cands, key=lambda k: (vol[k], k)))
+            edges.append((int(a), b, "belong"))
+            strong_target[int(a)] = b
+
+    # next_to: keep clean pairs, recompute pairs with a dirty end
+    for a, b, rel in previous:
+        if rel == "next_to" and not dirty[a] and not dirty[b]:
+            edges.append((a, b, rel))
+    d = np.maximum(bmin[None, :, :] - s_max[:, None, :], s_min[:, None, :] - bmax[None, :, :])
+    gap = np.linalg.norm(np.clip(d, 0.0, None), axis=2)
+    near = (gap <= p.next_to_max_gap_m) & not_self
+    # each unordered pair once: (dirty a, b) with b > a, or b clean (then (b, a) is not visited as a row)
+    col = np.arange(n)[None, :]
+    near &= (col > subj[:, None]) | ~dirty[None, :]
+    if p.next_to_require_z_overlap:
+        near &= inter[:, :, 2] > 0
+    for r, a in enumerate(subj):
+        for b in np.nonzero(near[r])[0]:
+            if strong_target.get(int(a)) == b or strong_target.get(int(b)) == a:
+                near[r, b] = False
+    rr, jj = np.nonzero(near)
+    if len(rr):
+        ii = subj[rr]
+        centers = (bmin + bmax) / 2.0
+        hits = segments_hit_boxes(centers[ii], centers[jj], bmin, bmax)
+        rows = np.arange(len(ii))
+        hits[rows, ii] = False
+        hits[rows, jj] = False
+        for ends in (ii, jj):  # boxes that hold either centre do not count as "between"
+            c = centers[ends][:, None, :]
+            hits &= ~np.all((c >= bmin[None]) & (c <= bmax[None]), axis=2)
+        for k, (a, b) in enumerate(zip(ii, jj, strict=True)):
+            for s_ in (int(a), int(b)):
+                if s_ in strong_target:
+                    hits[k, strong_target[s_]] = False
+        for k in np.nonzero(~hits.any(axis=1))[0]:
+            a, b = int(ii[k]), int(jj[k])
+            edges.append((min(a, b), max(a, b), "next_to"))
+    return edges

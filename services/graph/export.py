@@ -1,0 +1,86 @@
+"""Node-link JSON export of a ``SceneGraph`` (networkx ``node_link_data`` layout, as Spark-DSG's JSON export uses).
+
+``networkx.node_link_graph(d, directed=True, multigraph=False, edges="edges")`` loads the result. Nodes carry
+``id``, ``label``, ``center`` [x, y, z], ``box`` {min, max}, ``belief`` {label: p}, ``entropy``, ``view_history``
+{bearings_rad}, ``n_detections``, ``last_frame_id``, ``n_points``; edges carry ``source``, ``target``, ``type``
+(on / inside / belong / next_to) and ``directed`` (false for next_to, stored once with source < target).
+``graph`` holds the message metadata and the label order, so that the round trip is exact.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from common.messages import GraphEdge, GraphNode, SceneGraph
+
+FORMAT = "scout-graph-node-link"
+
+
+def scene_graph_to_node_link(msg: SceneGraph) -> dict[str, Any]:
+    """networkx node-link dict (JSON-serialisable) of a scene graph."""
+    nodes = []
+    for n in msg.nodes:
+        nodes.append({
+            "id": int(n.node_id),
+            "label": n.label,
+            "center": [float(v) for v in n.center],
+            "box": {"min": [float(v) for v in n.box_min], "max": [float(v) for v in n.box_max]},
+            "belief": {c: float(p) for c, p in zip(msg.labels, n.belief, strict=True)},
+            "entropy": float(n.entropy),
+            "view_history": {"bearings_rad": [float(b) for b in n.bearings_rad]},
+            "n_detections": int(n.n_detections),
+            "last_frame_id": int(n.last_frame_id),
+            "n_points": int(n.n_points),
+        })
+    edges = [{"source": int(e.source), "target": int(e.target), "type": e.relation,
+              "directed": e.relation != "next_to"} for e in msg.edges]
+    return {
+        "directed": True,
+        "multigraph": False,
+        "graph": {
+            "format": FORMAT,
+            "version": int(msg.version),
+            "frame_id": int(msg.frame_id),
+            "stamp_s": float(msg.stamp_s),
+            "frames_integrated": int(msg.frames_integrated),
+            "labels": list(msg.labels),
+        },
+        "nodes": nodes,
+        "edges": edges,
+    }
+
+
+def node_link_to_scene_graph(d: dict[str, Any]) -> SceneGraph:
+    """Inverse of ``scene_graph_to_node_link`` (also accepts networkx's older ``links`` key); raises ValueError on a
+    dict that is not such an export."""
+    try:
+        meta = d["graph"]
+        labels = list(meta["labels"])
+        nodes = []
+        for n in d["nodes"]:
+            belief = n["belief"]
+            if set(belief) != set(labels):
+                raise ValueError(f"node {n['id']}: belief labels {sorted(belief)} differ from the graph's {labels}")
+            nodes.append(GraphNode(
+                node_id=int(n["id"]),
+                label=str(n["label"]),
+                center=np.array(n["center"], dtype=np.float64),
+                box_min=np.array(n["box"]["min"], dtype=np.float64),
+                box_max=np.array(n["box"]["max"], dtype=np.float64),
+                belief=np.array([belief[c] for c in labels], dtype=np.float64),
+                entropy=float(n["entropy"]),
+                n_detections=int(n["n_detections"]),
+                bearings_rad=np.array(n["view_history"]["bearings_rad"], dtype=np.float64).reshape(-1),
+                last_frame_id=int(n.get("last_frame_id", -1)),
+                n_points=int(n.get("n_points", 0)),
+            ))
+        raw_edges = d["edges"] if "edges" in d else d["links"]
+        edges = [GraphEdge(source=int(e["source"]), target=int(e["target"]), relation=str(e["type"]))
+                 for e in raw_edges]
+        return SceneGraph(version=int(meta["version"]), frame_id=int(meta["frame_id"]),
+                          stamp_s=float(meta["stamp_s"]), labels=labels, nodes=nodes, edges=edges,
+                          frames_integrated=int(meta.get("frames_integrated", 0)))
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"not a SCOUT node-link graph: missing or malformed {exc}") from exc

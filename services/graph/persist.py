@@ -1,0 +1,151 @@
+"""Graph persistence: a versioned msgpack file so that a restarted graph service resumes with every integrated frame.
+
+Format (``scout-graph`` version 1): a msgpack map ``{"header": {"format": "scout-graph", "version": 1},
+"graph": {...}}``. The graph part holds the message counter, the frame bookkeeping, the vocabulary (labels and text
+embeddings) and every node with its node-local state: support points, aggregated f_vis / f_text, detection count,
+log-belief and view history. Arrays are ``{"dtype", "shape", "data"}`` maps of raw little-endian C-order bytes (the
+bus convention); no pickle, no extension types. Edges are not stored: they are recomputed from the nodes.
+Writes are atomic (temp file in the same folder, fsync, ``os.replace``).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from services.graph.core import ObjectNode, Psgg, Vocab
+from services.graph.params import PsggParams
+
+FORMAT = "scout-graph"
+FORMAT_VERSION = 1
+STATE_FILE = "graph_state.msgpack"
+_DTYPES = {"float32", "float64", "int64"}
+
+
+class StateFormatError(ValueError):
+    """A state file this build cannot read; the message says what to do."""
+
+
+def _arr(a: np.ndarray) -> dict[str, Any]:
+    a = np.ascontiguousarray(a)
+    return {"dtype": a.dtype.name, "shape": list(a.shape), "data": a.astype(a.dtype.newbyteorder("<")).tobytes()}
+
+
+def _unarr(d: Any, where: str) -> np.ndarray:
+    if not isinstance(d, dict) or d.get("dtype") not in _DTYPES or not isinstance(d.get("data"), bytes):
+        raise StateFormatError(f"{where}: not an array record")
+    dtype = np.dtype(d["dtype"]).newbyteorder("<")
+    shape = tuple(int(s) for s in d["shape"])
+    if int(np.prod(shape)) * dtype.itemsize != len(d["data"]):
+        raise StateFormatError(f"{where}: {len(d['data'])} bytes do not fit shape {shape} of {d['dtype']}")
+    return np.frombuffer(d["data"], dtype=dtype).reshape(shape).astype(np.dtype(d["dtype"]))
+
+
+def dump_state(core: Psgg, *, version: int, stamp_s: float) -> bytes:
+    """Serialise the generator's full state (plus the graph message counter ``version``) to bytes."""
+    vocab = None
+    if core.vocab is not None:
+        v = core.vocab
+        vocab = {"vocabulary_id": v.vocabulary_id, "model_id": v.model_id, "labels": list(v.labels),
+                 "embeddings": _arr(v.embeddings)}
+    nodes = [{
+        "node_id": n.node_id, "points": _arr(n.points.astype(np.float32)), "voxel_m": float(n.voxel_m),
+        "f_vis": _arr(np.asarray(n.f_vis, np.float64)), "f_text": _arr(np.asarray(n.f_text, np.float64)),
+        "n_detections": n.n_detections, "log_belief": _arr(np.asarray(n.log_belief, np.float64)),
+        "views": [[f, x, y] for f, x, y in n.views], "first_frame_id": n.first_frame_id,
+        "last_frame_id": n.last_frame_id,
+    } for n in sorted(core.nodes.values(), key=lambda n: n.node_id)]
+    doc = {
+        "header": {"format": FORMAT, "version": FORMAT_VERSION},
+        "graph": {
+            "version": version, "frame_id": core.last_frame_id, "stamp_s": stamp_s,
+            "frames_integrated": core.frames_integrated, "next_node_id": core.next_node_id,
+            "integrated_frame_ids": sorted(core.integrated_frame_ids), "vocabulary": vocab, "nodes": nodes,
+        },
+    }
+    return msgpack.packb(doc, use_bin_type=True)
+
+
+def load_state(data: bytes, params: PsggParams, *, source: str = "graph state") -> tuple[Psgg, int, float]:
+    """Rebuild (generator, message counter, stamp) from ``dump_state`` bytes; raises ``StateFormatError``."""
+    try:
+        doc = msgpack.unpackb(data, raw=False, strict_map_key=True, ext_hook=_refuse_ext)
+    except (msgpack.exceptions.UnpackException, msgpack.exceptions.ExtraData, ValueError, TypeError) as exc:
+        raise StateFormatError(f"{source} is not a valid msgpack file ({exc}); move it away to start an empty "
+                               "graph") from exc
+    header = doc.get("header") if isinstance(doc, dict) else None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise StateFormatError(f"{source} is not a {FORMAT} file; point state_dir at the graph service's own folder "
+                               "or move the file away")
+    if header.get("version") != FORMAT_VERSION:
+        raise StateFormatError(
+            f"{source} has {FORMAT} format version {header.get('version')!r}, this build reads version "
+            f"{FORMAT_VERSION}: run the SCOUT release that wrote it, or move the file away to start an empty graph")
+    try:
+        g = doc["graph"]
+        core = Psgg(params)
+        if g["vocabulary"] is not None:
+            v = g["vocabulary"]
+            core.vocab = Vocab.create(vocabulary_id=v["vocabulary_id"], model_id=v["model_id"],
+                                      labels=list(v["labels"]), embeddings=_unarr(v["embeddings"], "vocabulary"))
+        for rec in g["nodes"]:
+            where = f"node {rec['node_id']}"
+            node = ObjectNode(
+                node_id=int(rec["node_id"]), points=_unarr(rec["points"], where).astype(np.float32),
+                voxel_m=float(rec["voxel_m"]), f_vis=_unarr(rec["f_vis"], where), f_text=_unarr(rec["f_text"], where),
+                n_detections=int(rec["n_detections"]), log_belief=_unarr(rec["log_belief"], where),
+                views=[(int(f), float(x), float(y)) for f, x, y in rec["views"]],
+                first_frame_id=int(rec["first_frame_id"]), last_frame_id=int(rec["last_frame_id"]),
+            )
+            if len(node.points) == 0:
+                raise StateFormatError(f"{source}: {where} has no support points")
+            node.refit(params.overlap_voxel_m)
+            core.nodes[node.node_id] = node
+        core.next_node_id = int(g["next_node_id"])
+        core.frames_integrated = int(g["frames_integrated"])
+        core.last_frame_id = int(g["frame_id"])
+        core.integrated_frame_ids = {int(f) for f in g["integrated_frame_ids"]}
+        core.refresh_edges()
+        return core, int(g["version"]), float(g["stamp_s"])
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, StateFormatError):
+            raise
+        raise StateFormatError(f"{source} is damaged ({type(exc).__name__}: {exc}); move it away to start an "
+                               "empty graph") from exc
+
+
+def _refuse_ext(code: int, data: bytes) -> Any:
+    raise StateFormatError(f"msgpack extension type {code} is not part of the {FORMAT} format")
+
+
+def state_path(state_dir: str | Path) -> Path:
+    """Where the state lives inside ``state_dir``."""
+    return Path(state_dir) / STATE_FILE
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a reader sees the old file or the new one, never a torn one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_state(path: Path) -> bytes | None:
+    """The state file's bytes, or None when there is none yet."""
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        return None
