@@ -133,7 +133,7 @@ def start_service(
     name = name or module.rsplit(".", 1)[-1]
     log_dir = log_dir or Path(tempfile.mkdtemp(prefix="scout-"))
     log_path = log_dir / f"{name}-{uuid.uuid4().hex[:6]}.log"
-    child_env = {**os.environ, "PYTHONUNBUFFERED": "1", **env}
+    child_env = {"OPENBLAS_NUM_THREADS": "1", **os.environ, "PYTHONUNBUFFERED": "1", **env}
     child_env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH", "")]))
     with open(log_path, "wb") as out:
         popen = subprocess.Popen(

@@ -65,6 +65,9 @@ class Stack:
             "SCOUT_BUS__ROBOT": o.robot,
             "SCOUT_BUS__NAMESPACE": o.namespace,
             "SCOUT_LOG_LEVEL": o.log_level,
+            # Four services share a few cores: BLAS thread pools per process only contend (measured ~15 ms per
+            # small matrix product in the graph service with the default pool on 2 cores).
+            "OPENBLAS_NUM_THREADS": "1",
         }
         segmentation = o.publish_segmentation or o.perception == "simulated"
         per_service = {
