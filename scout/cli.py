@@ -35,10 +35,10 @@ class ToolConfig:
 
 
 def _scenario(name_or_path: str) -> tuple[Path, list[str]]:
-    from services.sim.scenario import load_scenario, resolve_scenario_path
+    from services.sim.scenario import load_scenario
 
     scenario = load_scenario(name_or_path)
-    return resolve_scenario_path(name_or_path), list(scenario.vocabulary)
+    return Path(scenario.path).resolve(), list(scenario.vocabulary)
 
 
 def format_status(st: MissionStatus) -> str:

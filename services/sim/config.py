@@ -1,0 +1,45 @@
+"""Configuration of the simulator service (environment: ``SCOUT_<FIELD>``, e.g. ``SCOUT_SCENARIO=simple``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from common.bus import BusConfig
+
+
+@dataclass(kw_only=True)
+class SimConfig:
+    """Simulator parameters. Tolerances follow a navigation stack's goal check (0 = the exact goal pose)."""
+
+    bus: BusConfig = field(default_factory=BusConfig)
+    log_level: str = "INFO"
+    log_json: bool = False
+    scenario: str = "challenging"  # a name under scenarios/ or a path to a scene file
+    renderer: str = "auto"  # auto | egl | tiny
+    width: int | None = None  # override the scene's camera resolution
+    height: int | None = None
+    publish_segmentation: bool = False  # privileged per-pixel object ids in every Frame
+    tolerance_xy_m: float = 0.10
+    tolerance_yaw_rad: float = math.radians(6.0)
+    seed: int = 0
+    map_file: str | None = None  # ROS map_server YAML to serve instead of the map computed from the world
+    map_resolution_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.renderer not in ("auto", "egl", "tiny"):
+            raise ValueError(f"renderer must be auto, egl or tiny, got {self.renderer!r}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if value is not None and not 16 <= value <= 4096:
+                raise ValueError(f"{name} must be within [16, 4096], got {value}")
+        if self.tolerance_xy_m < 0 or self.tolerance_yaw_rad < 0:
+            raise ValueError("tolerance_xy_m and tolerance_yaw_rad must be >= 0")
+        if self.tolerance_yaw_rad > math.pi:
+            raise ValueError(f"tolerance_yaw_rad must be <= pi, got {self.tolerance_yaw_rad}")
+        if not self.map_resolution_m > 0:
+            raise ValueError(f"map_resolution_m must be positive, got {self.map_resolution_m}")
+        if not self.scenario.strip():
+            raise ValueError("scenario must name a scene or a file")
+        if self.map_file is not None and not self.map_file.strip():
+            self.map_file = None

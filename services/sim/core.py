@@ -1,0 +1,61 @@
+"""The simulator's goal cycle, independent of the bus: goal -> move -> tolerance -> render -> (Frame, GoalResult)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from common.messages import BasePose, Frame, Goal, GoalResult, OccupancyMap
+from services.sim.motion import Navigator
+from services.sim.world import World
+
+
+@dataclass(frozen=True, kw_only=True)
+class Step:
+    """What one goal produced: the frame (None when the goal was not reached) and the result to publish after it."""
+
+    frame: Frame | None
+    result: GoalResult
+
+
+class Simulator:
+    """Robot state on a ``World``: the base pose, the frame counter, and goal handling.
+
+    Frame ids increment from 0 over the frames actually rendered; an unreachable goal renders nothing and leaves
+    the base where it was.
+    """
+
+    def __init__(self, world: World, occupancy: OccupancyMap, *, tolerance_xy_m: float, tolerance_yaw_rad: float,
+                 seed: int, publish_segmentation: bool) -> None:
+        self.world = world
+        self.occupancy = occupancy
+        self.nav = Navigator(occupancy, footprint_radius_m=world.scenario.robot.footprint_radius_m,
+                             tolerance_xy_m=tolerance_xy_m, tolerance_yaw_rad=tolerance_yaw_rad, seed=seed)
+        self.pose: BasePose = world.start_pose
+        self.next_frame_id = 0
+        self.publish_segmentation = publish_segmentation
+
+    def render_frame(self, *, goal_id: int) -> Frame:
+        """Render at the current pose and return it as the next Frame."""
+        T = self.world.camera_pose_for(self.pose)
+        r = self.world.render(T)
+        frame = Frame(frame_id=self.next_frame_id, goal_id=goal_id, stamp_s=time.time(), T_world_cam=r.T_world_cam,
+                      intrinsics=r.intrinsics, rgb=r.rgb, depth=r.depth,
+                      segmentation=r.segmentation if self.publish_segmentation else None)
+        self.next_frame_id += 1
+        return frame
+
+    def handle_goal(self, goal: Goal) -> Step:
+        """Move towards ``goal``; when reached, render a frame at the achieved pose."""
+        outcome = self.nav.move(self.pose, goal.x_m, goal.y_m, goal.yaw_rad)
+        if not outcome.reached:
+            result = GoalResult(goal_id=goal.goal_id, reached=False, reason=outcome.reason, frame_id=-1,
+                                base_pose=self.pose, T_world_cam=self.world.camera_pose_for(self.pose),
+                                path_length_m=0.0, stamp_s=time.time())
+            return Step(frame=None, result=result)
+        self.pose = outcome.pose
+        frame = self.render_frame(goal_id=goal.goal_id)
+        result = GoalResult(goal_id=goal.goal_id, reached=True, reason="", frame_id=frame.frame_id,
+                            base_pose=self.pose, T_world_cam=frame.T_world_cam, path_length_m=outcome.path_length_m,
+                            stamp_s=time.time())
+        return Step(frame=frame, result=result)

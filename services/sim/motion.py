@@ -1,0 +1,139 @@
+"""Base motion on the prior map: reachability, a collision-free grid path, and the seeded pose-tolerance model.
+
+The base is teleported to the goal after checking that a collision-free path exists on the occupancy map inflated
+by the robot footprint (A* on the 8-connected grid; its length is the reported ``path_length_m``). A navigation
+stack declares a goal reached within a tolerance, so the achieved pose is perturbed: position uniform in a disc of
+radius ``tolerance_xy_m``, yaw uniform in ``[-tolerance_yaw_rad, +tolerance_yaw_rad]``, from a seeded generator.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.geometry import wrap_angle
+from common.messages import BasePose, OccupancyMap
+
+SQRT2 = math.sqrt(2.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class MoveOutcome:
+    """Result of one goal: reached or not (with a reason), the achieved pose and the path length."""
+
+    reached: bool
+    reason: str
+    pose: BasePose
+    path_length_m: float
+
+
+def inflate(occupied: np.ndarray, radius_cells: float) -> np.ndarray:
+    """Cells within ``radius_cells`` of an occupied cell (a disc dilation)."""
+    out = occupied.copy()
+    r = math.ceil(radius_cells)
+    h, w = occupied.shape
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            if (dx or dy) and dx * dx + dy * dy <= radius_cells * radius_cells:
+                src = occupied[max(0, -dy) : h - max(0, dy), max(0, -dx) : w - max(0, dx)]
+                out[max(0, dy) : h - max(0, -dy), max(0, dx) : w - max(0, -dx)] |= src
+    return out
+
+
+class Navigator:
+    """Reachability and paths for a round robot of ``footprint_radius_m`` on an ``OccupancyMap``.
+
+    Unknown cells (-1) count as blocked: a goal the map knows nothing about is not reachable.
+    """
+
+    def __init__(self, occupancy: OccupancyMap, *, footprint_radius_m: float, tolerance_xy_m: float = 0.10,
+                 tolerance_yaw_rad: float = math.radians(6.0), seed: int = 0) -> None:
+        self.map = occupancy
+        self.res = occupancy.resolution_m
+        grid = np.asarray(occupancy.grid)
+        blocked = (grid >= occupancy.occupied_threshold) | (grid < 0)
+        # A cell is free for the base centre when no blocked cell lies within the footprint radius.
+        self.blocked = inflate(blocked, footprint_radius_m / self.res)
+        self.footprint_radius_m = footprint_radius_m
+        self.tolerance_xy_m = tolerance_xy_m
+        self.tolerance_yaw_rad = tolerance_yaw_rad
+        self.rng = np.random.default_rng(seed)
+
+    def cell(self, x_m: float, y_m: float) -> tuple[int, int] | None:
+        """(row, col) of a point, or None off the map."""
+        col = math.floor((x_m - self.map.origin_x_m) / self.res)
+        row = math.floor((y_m - self.map.origin_y_m) / self.res)
+        if 0 <= row < self.blocked.shape[0] and 0 <= col < self.blocked.shape[1]:
+            return row, col
+        return None
+
+    def why_unreachable(self, x_m: float, y_m: float) -> str:
+        """'' when a base centred at (x, y) is collision-free, else the reason."""
+        c = self.cell(x_m, y_m)
+        if c is None:
+            return f"goal ({x_m:.2f}, {y_m:.2f}) is off the map"
+        if self.blocked[c]:
+            return f"goal ({x_m:.2f}, {y_m:.2f}) is inside an obstacle or within {self.footprint_radius_m} m of one"
+        return ""
+
+    def path_length_m(self, start: BasePose, goal_xy: tuple[float, float]) -> float | None:
+        """Length of the shortest 8-connected grid path (octile metric), None when none exists.
+
+        The start cell is allowed to be blocked (the tolerance model may leave the base close to an obstacle)."""
+        s = self.cell(start.x_m, start.y_m)
+        g = self.cell(*goal_xy)
+        if s is None or g is None:
+            return None
+        if s == g:
+            return math.hypot(goal_xy[0] - start.x_m, goal_xy[1] - start.y_m)
+        h, w = self.blocked.shape
+
+        def heuristic(c: tuple[int, int]) -> float:
+            dy, dx = abs(c[0] - g[0]), abs(c[1] - g[1])
+            return (max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy))
+
+        best = {s: 0.0}
+        heap = [(heuristic(s), 0.0, s)]
+        steps = [(dy, dx, SQRT2 if dx and dy else 1.0) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dx or dy]
+        while heap:
+            _, cost, c = heapq.heappop(heap)
+            if c == g:
+                return cost * self.res
+            if cost > best.get(c, math.inf):
+                continue
+            for dy, dx, step in steps:
+                n = (c[0] + dy, c[1] + dx)
+                if not (0 <= n[0] < h and 0 <= n[1] < w) or self.blocked[n]:
+                    continue
+                nc = cost + step
+                if nc < best.get(n, math.inf):
+                    best[n] = nc
+                    heapq.heappush(heap, (nc + heuristic(n), nc, n))
+        return None
+
+    def perturb(self, x_m: float, y_m: float, yaw_rad: float, *, tries: int = 20) -> BasePose:
+        """The achieved pose for a goal: uniform in the tolerance disc and yaw band, resampled (up to ``tries``)
+        until collision-free; the exact goal when no sample is free or the tolerances are 0."""
+        for _ in range(tries):
+            r = self.tolerance_xy_m * math.sqrt(self.rng.uniform())  # sqrt: uniform over the disc's area
+            a = self.rng.uniform(-math.pi, math.pi)
+            dyaw = self.rng.uniform(-self.tolerance_yaw_rad, self.tolerance_yaw_rad) if self.tolerance_yaw_rad else 0.0
+            x, y = x_m + r * math.cos(a), y_m + r * math.sin(a)
+            if not self.why_unreachable(x, y):
+                return BasePose(x_m=x, y_m=y, yaw_rad=float(wrap_angle(yaw_rad + dyaw)))
+        return BasePose(x_m=x_m, y_m=y_m, yaw_rad=float(wrap_angle(yaw_rad)))
+
+    def move(self, start: BasePose, x_m: float, y_m: float, yaw_rad: float) -> MoveOutcome:
+        """Plan from ``start`` to the goal; on success the achieved pose includes the tolerance perturbation."""
+        reason = self.why_unreachable(x_m, y_m)
+        if reason:
+            return MoveOutcome(reached=False, reason=reason, pose=start, path_length_m=0.0)
+        length = self.path_length_m(start, (x_m, y_m))
+        if length is None:
+            return MoveOutcome(reached=False, reason=f"no collision-free path to ({x_m:.2f}, {y_m:.2f})", pose=start,
+                               path_length_m=0.0)
+        pose = self.perturb(x_m, y_m, yaw_rad)
+        return MoveOutcome(reached=True, reason="", pose=pose, path_length_m=length)

@@ -1,0 +1,102 @@
+"""The simulator on the bus: goals in (``planner/goal``), frames and goal results out, map/GT/robot queryables."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import threading
+
+from common import keys as K
+from common.bus import Mailbox, Node
+from common.config import ConfigError, load_config
+from common.log import kv, setup_logging
+from services.sim.config import SimConfig
+from services.sim.core import Simulator
+from services.sim.mapio import MapError, load_ros_map
+from services.sim.scenario import ScenarioError, load_scenario
+from services.sim.world import World
+
+log = logging.getLogger("scout.sim")
+
+
+def _worker(node: Node, sim: Simulator, box: Mailbox, frame_pub, result_pub) -> None:  # type: ignore[no-untyped-def]
+    dropped_seen = 0
+    while not node.stopping.is_set():
+        goal = box.get(timeout_s=0.2)
+        if box.dropped != dropped_seen:
+            # Newest-wins: a goal that arrived while another was being handled replaced an older one.
+            log.warning("goals superseded before handling", extra=kv(count=box.dropped - dropped_seen))
+            dropped_seen = box.dropped
+        if goal is None:
+            continue
+        try:
+            step = sim.handle_goal(goal)
+        except Exception:  # a render or planning failure must not end the worker: count it and answer the goal
+            node.count("errors.goal")
+            log.exception("goal failed", extra=kv(goal_id=goal.goal_id))
+            continue
+        if step.frame is not None:
+            frame_pub.put(step.frame)  # the frame goes first: a planner that sees the result can rely on it
+            node.count("frames")
+        else:
+            node.count("goals.unreachable")
+            log.warning("goal unreachable", extra=kv(goal_id=goal.goal_id, reason=step.result.reason))
+        result_pub.put(step.result)
+        p = step.result.base_pose
+        log.info("goal handled", extra=kv(goal_id=goal.goal_id, reached=step.result.reached,
+                                          frame_id=step.result.frame_id, x_m=round(p.x_m, 3), y_m=round(p.y_m, 3),
+                                          yaw_rad=round(p.yaw_rad, 3),
+                                          path_length_m=round(step.result.path_length_m, 3)))
+
+
+def run(cfg: SimConfig) -> None:
+    """Build the world and serve it until SIGTERM/SIGINT. Raises ScenarioError/MapError on bad input files."""
+    scenario = load_scenario(cfg.scenario)
+    occupancy = load_ros_map(cfg.map_file) if cfg.map_file else None
+    world = World.from_scenario(scenario, renderer=cfg.renderer, width=cfg.width, height=cfg.height)  # type: ignore[arg-type]
+    try:
+        if occupancy is None:
+            occupancy = world.occupancy_map(cfg.map_resolution_m)
+        sim = Simulator(world, occupancy, tolerance_xy_m=cfg.tolerance_xy_m, tolerance_yaw_rad=cfg.tolerance_yaw_rad,
+                        seed=cfg.seed, publish_segmentation=cfg.publish_segmentation)
+        ground_truth = world.ground_truth()
+        robot = world.robot_description()
+        log.info("world ready", extra=kv(scenario=scenario.name, renderer=world.renderer_name,
+                                         size=f"{world.width}x{world.height}", objects=len(ground_truth.objects),
+                                         relations=len(ground_truth.relations),
+                                         map="file" if cfg.map_file else "computed"))
+        with Node("sim", cfg.bus) as node:
+            frame_pub = node.publisher(K.FRAME, block=True)
+            result_pub = node.publisher(K.GOAL_RESULT)
+            node.queryable(K.OCCUPANCY, lambda _req: occupancy)
+            node.queryable(K.GROUND_TRUTH, lambda _req: ground_truth)
+            node.queryable(K.ROBOT, lambda _req: robot)
+            box = node.subscribe_latest(K.GOAL)
+            worker = threading.Thread(target=_worker, args=(node, sim, box, frame_pub, result_pub), name="sim-goals",
+                                      daemon=True)
+            worker.start()
+            log.info("sim ready", extra=kv(renderer=world.renderer_name))
+            node.spin()
+            worker.join(timeout=5.0)
+    finally:
+        world.close()
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m services.sim [--config PATH]``: exit code 2 on a bad config, scene or map file."""
+    parser = argparse.ArgumentParser(prog="python -m services.sim", description="SCOUT simulator service")
+    parser.add_argument("--config", help="YAML/JSON config file (SimConfig fields)")
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_config(SimConfig, path=args.config)
+    except ConfigError as exc:
+        print(f"sim: bad configuration: {exc}", file=sys.stderr)
+        sys.exit(2)
+    setup_logging("sim", level=cfg.log_level, json_lines=cfg.log_json)
+    try:
+        run(cfg)
+    except (ScenarioError, MapError) as exc:
+        log.error("cannot start", extra=kv(error=str(exc)))
+        print(f"sim: {exc}", file=sys.stderr)
+        sys.exit(2)
