@@ -1,0 +1,139 @@
+"""Planner benchmark: median time per UGT decision and its split (travel/A*, candidates, visibility, scoring).
+
+Two scales:
+- paper: the 5 x 4 m room with a shelf, 13 object nodes, a 640x480 camera, ray stride 16 px, the default
+  0.5 m lattice; decisions timed along a closed-loop ToyWorld mission (so histories and coverage evolve);
+- large: a 30 x 20 m hall with shelf rows holding 500 nodes and a lattice spacing fitted to give about 10,000
+  candidates; decisions timed from several robot positions.
+Prints a table and ends with one line of JSON. Run: ``.venv/bin/python bench/planner.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from common.messages import OccupancyMap
+from services.planner import synthetic as S
+from services.planner.config import PlannerConfig
+from services.planner.mission import Mission
+from services.planner.ugt import lattice_positions, nodes_from_graph
+
+STAGES = ("travel", "candidates", "visibility", "scoring", "total")
+
+
+def summarise(timings: list[dict[str, float]]) -> dict[str, float]:
+    return {k: 1000.0 * statistics.median(t[k] for t in timings) for k in STAGES}
+
+
+def bench_paper(n_decisions: int) -> dict[str, float]:
+    robot = S.robot_description()
+    w = S.ToyWorld(robot=robot, occupancy=S.room_map(), nodes=S.shelf_nodes(), pose_noise_m=0.1,
+                   pose_noise_rad=math.radians(6), seed=0)
+    cfg = PlannerConfig(adaptive=False)
+    t0 = time.perf_counter()
+    m = Mission(cfg, mission_id="bench", method="scout", max_steps=n_decisions, occupancy=w.occupancy,
+                robot=robot, graph=w.graph())
+    setup_ms = 1000.0 * (time.perf_counter() - t0)
+    timings, n_cands, rays = [], [], []
+    while True:
+        t = time.perf_counter()
+        goal = m.next_goal()
+        wall = time.perf_counter() - t
+        if goal is None:
+            break
+        timings.append({k.removeprefix("t_").removesuffix("_ms"): v / 1000.0 for k, v in goal.scores.items()
+                        if k.startswith("t_")} | {"wall": wall})
+        n_cands.append(goal.scores["n_candidates"])
+        rays.append(m.planner._vis_model.last_rays_cast if m.planner._vis_model else 0)
+        m.on_result(w.go(goal.goal_id, goal.x_m, goal.y_m, goal.yaw_rad))
+        m.on_graph(w.graph())
+        m.end_step()
+        if m.done:
+            break
+    out = summarise(timings)
+    out.update(decisions=len(timings), n_candidates=statistics.median(n_cands), rays_cast=statistics.median(rays),
+               rays_per_view=m.planner._vis_model.n_rays if m.planner._vis_model else 0, setup_ms=setup_ms,
+               wall_ms=1000.0 * statistics.median(t["wall"] for t in timings), first_decision_ms=1000.0 * (
+                   timings[0]["total"]))
+    return out
+
+
+def hall(width_m: float = 30.0, depth_m: float = 20.0, n_nodes: int = 500, res_m: float = 0.05, seed: int = 0):
+    """Shelf rows (0.4 m deep, 1 m apart from their neighbours' aisle) with objects on two boards."""
+    rng = np.random.default_rng(seed)
+    cols, rows = round(width_m / res_m), round(depth_m / res_m)
+    grid = np.zeros((rows, cols), dtype=np.int8)
+    grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = 100
+    shelves = []
+    for y0 in np.arange(2.0, depth_m - 1.5, 2.5):
+        for x0 in np.arange(2.0, width_m - 4.0, 6.0):
+            shelves.append((x0, y0, x0 + 4.0, y0 + 0.4))
+            grid[int(y0 / res_m) : int((y0 + 0.4) / res_m), int(x0 / res_m) : int((x0 + 4.0) / res_m)] = 100
+    nodes = []
+    for i in range(n_nodes):
+        x0, y0, x1, y1 = shelves[i % len(shelves)]
+        c = (rng.uniform(x0 + 0.1, x1 - 0.1), rng.uniform(y0 + 0.1, y1 - 0.1), rng.choice([0.5, 0.9]))
+        nodes.append(S.node(i, c, tuple(rng.uniform(0.03, 0.12, 3)), float(rng.uniform(0.1, 2.0)),
+                            bearings=list(rng.uniform(-math.pi, math.pi, rng.integers(0, 4)))))
+    return OccupancyMap(resolution_m=res_m, origin_x_m=0.0, origin_y_m=0.0, grid=grid), nodes
+
+
+def bench_large(n_decisions: int, target_candidates: int = 10_000) -> dict[str, float]:
+    occ, nodes = hall()
+    robot = S.robot_description(x_m=1.0, y_m=1.0)
+    # Fit the lattice spacing to about target_candidates candidates (8 headings per point).
+    probe = Mission(PlannerConfig(), mission_id="probe", method="scout", max_steps=1, occupancy=occ, robot=robot,
+                    graph=None)
+    n_free = int(probe.grid.traversable.sum())
+    spacing = math.sqrt(n_free * probe.grid.resolution_m**2 * 8 / target_candidates)
+    while len(lattice_positions(probe.grid, spacing)) * 8 < 0.97 * target_candidates:
+        spacing -= probe.grid.resolution_m
+    cfg = PlannerConfig(geo_spacing_m=spacing)
+    t0 = time.perf_counter()
+    m = Mission(cfg, mission_id="bench", method="scout", max_steps=n_decisions, occupancy=occ, robot=robot,
+                graph=S.graph_of(nodes))
+    setup_ms = 1000.0 * (time.perf_counter() - t0)
+    ns = nodes_from_graph(S.graph_of(nodes))
+    rng = np.random.default_rng(1)
+    lattice = m.planner.lattice_xy
+    timings, n_cands, rays = [], [], []
+    for _ in range(n_decisions):
+        xy = lattice[rng.integers(len(lattice))]
+        decision, why = m.planner.decide(ns, (float(xy[0]), float(xy[1])), m.memory)
+        assert decision is not None, why
+        timings.append(decision.timings_s)
+        n_cands.append(decision.n_candidates)
+        rays.append(m.planner._vis_model.last_rays_cast if m.planner._vis_model else 0)
+        m.coverage.observe(decision.x_m, decision.y_m, decision.yaw_rad)
+    out = summarise(timings)
+    out.update(decisions=len(timings), n_candidates=statistics.median(n_cands), nodes=len(nodes),
+               spacing_m=spacing, rays_cast=statistics.median(rays), setup_ms=setup_ms,
+               first_decision_ms=1000.0 * timings[0]["total"])
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="fewer decisions")
+    args = parser.parse_args()
+    paper = bench_paper(10 if args.quick else 30)
+    large = bench_large(3 if args.quick else 7)
+    for name, r in (("paper", paper), ("large", large)):
+        print(f"{name:6s} decisions={r['decisions']:3.0f} candidates={r['n_candidates']:7.0f} "
+              f"rays_cast={r['rays_cast']:9.0f}  median ms: " + "  ".join(f"{k}={r[k]:.1f}" for k in STAGES)
+              + f"  (first decision {r['first_decision_ms']:.1f} ms, setup {r['setup_ms']:.0f} ms)")
+    print(json.dumps({"paper": paper, "large": large}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,358 @@
+"""The mission loop as a pure core: choose a viewpoint, wait for the robot and the graph, account, repeat.
+
+``Mission`` holds one mission's state (pose, coverage, graph, budget, events) and makes every decision; it does no
+I/O. ``run_mission`` drives it through a ``MissionIO`` (the node implements it on the bus; tests implement it with
+plain Python), so the whole loop, its timeouts and fallbacks can be exercised without a bus.
+
+Beyond the paper (``adaptive``): after each view the planner checks the node it mainly meant to resolve (the
+largest predicted ΔH at the chosen view, the "focus"):
+1. it predicts Vis of the focus from the ACHIEVED pose; below ``reach_vis_fraction`` of the planned Vis the view
+   is a pose miss (the navigation tolerance, not the object, is to blame): logged, not held against the node;
+2. otherwise, an observed entropy drop below ``stall_min_gain_fraction`` of the predicted ΔH is a failed view;
+   after ``stall_patience`` failed views in a row the node is stubborn: its ring is widened (three radii, twice the
+   views) and Obs counts zero within ``stall_exclusion_rad`` of the bearings that failed; after ``stall_give_up``
+   failed views it is dropped from V_sem and S_cert (it still has to fall below the threshold to converge).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from common.log import kv
+from common.messages import BasePose, Goal, GoalResult, MissionStatus, OccupancyMap, RobotDescription, SceneGraph
+from services.planner.config import PlannerConfig
+from services.planner.grid import CoverageModel, PlanningGrid
+from services.planner.lawnmower import plan_sweep
+from services.planner.ugt import Decision, NodeSet, PlannerMemory, UGTPlanner, nodes_from_graph
+
+log = logging.getLogger("scout.planner.mission")
+
+
+@dataclass
+class _Pending:
+    goal: Goal
+    decision: Decision | None
+    nodes_before: NodeSet
+    result: GoalResult | None = None
+
+
+class Mission:
+    """State and decisions of one mission (SCOUT or lawnmower) over a fixed prior map."""
+
+    def __init__(
+        self,
+        cfg: PlannerConfig,
+        *,
+        mission_id: str,
+        method: str,
+        max_steps: int,
+        occupancy: OccupancyMap,
+        robot: RobotDescription,
+        graph: SceneGraph | None,
+        first_goal_id: int = 1,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        if method not in ("scout", "lawnmower"):
+            raise ValueError(f"unknown method {method!r}")
+        self.cfg = cfg
+        self.mission_id = mission_id
+        self.method = method
+        self.max_steps = max_steps
+        self.clock = clock
+        self.robot = robot
+        self.pose = (robot.start_pose.x_m, robot.start_pose.y_m, robot.start_pose.yaw_rad)
+        self.step = 0
+        self.path_length_m = 0.0
+        self.done = False
+        self.converged = False
+        self.reason = ""
+        self.events: list[str] = []
+        self.memory = PlannerMemory()
+        self.fail_count: dict[int, int] = {}
+        self.consecutive_failures = 0
+        self.graph = graph
+        self.nodes = nodes_from_graph(graph)
+        self._next_goal_id = first_goal_id
+        self._pending: _Pending | None = None
+        self._last_goal: Goal | None = None
+        self._last_achieved: BasePose | None = None
+        self.sweep = np.zeros((0, 3))
+        self.sweep_spacing_m = 0.0
+        self._sweep_index = 0
+        self._build_map(occupancy)
+
+    # -- map ------------------------------------------------------------------------------------------------------
+    def _build_map(self, occupancy: OccupancyMap) -> None:
+        self.occupancy = occupancy
+        self.grid = PlanningGrid(occupancy, resolution_m=self.cfg.planning_resolution_m,
+                                 footprint_radius_m=self.robot.footprint_radius_m,
+                                 unknown_is_free=self.cfg.unknown_is_free)
+        self.coverage = CoverageModel(self.grid, max_range_m=self.robot.max_range_m,
+                                      fov_x_rad=self.robot.intrinsics.fov_x_rad, n_rays=self.cfg.coverage_rays)
+        self.planner = UGTPlanner(self.cfg, self.grid, self.coverage, self.robot)
+        travel = self.grid.travel_field(self.pose[:2])
+        if travel is None:
+            self.event("map has no free space for the robot footprint")
+            return
+        lattice = self.planner.lattice_xy
+        reachable = lattice[np.isfinite(travel.at(self.grid, lattice))] if len(lattice) else lattice
+        n_targets = self.coverage.set_targets(reachable)
+        log.info("map ready", extra=kv(cells=self.grid.shape, resolution_m=self.grid.resolution_m,
+                                       traversable=int(self.grid.traversable.sum()), targets=n_targets,
+                                       lattice=len(lattice), reachable=len(reachable)))
+        if self.method == "lawnmower":
+            self.sweep, self.sweep_spacing_m = plan_sweep(self.grid, travel, budget=self.max_steps,
+                                                          headings=self.cfg.lawnmower_headings,
+                                                          spacing_m=self.cfg.lawnmower_spacing_m)
+            self._sweep_index = 0
+            self.event(f"lawnmower sweep of {len(self.sweep)} viewpoints at {self.sweep_spacing_m:.2f} m spacing")
+
+    def on_sim_restart(self, occupancy: OccupancyMap | None, robot: RobotDescription | None) -> None:
+        """The sim came back: take its robot description and map; the robot is back at its start pose."""
+        if robot is not None:
+            self.robot = robot
+            self.pose = (robot.start_pose.x_m, robot.start_pose.y_m, robot.start_pose.yaw_rad)
+        changed = occupancy is not None and (
+            occupancy.grid.shape != self.occupancy.grid.shape
+            or occupancy.resolution_m != self.occupancy.resolution_m
+            or not np.array_equal(occupancy.grid, self.occupancy.grid)
+        )
+        if changed and occupancy is not None:
+            covered = self.coverage.covered.copy()
+            self._build_map(occupancy)
+            if covered.shape == self.coverage.covered.shape:
+                self.coverage.covered[:] = covered
+            self.event("sim restarted with a different map: planning grid rebuilt")
+        else:
+            self.event("sim restarted: robot back at its start pose")
+
+    # -- helpers --------------------------------------------------------------------------------------------------
+    def event(self, text: str) -> None:
+        """Record a short event for the next status (and log it)."""
+        self.events.append(text)
+        log.info("event", extra=kv(mission=self.mission_id, step=self.step, event=text))
+
+    def finish(self, reason: str, *, converged: bool = False) -> None:
+        if not self.done:
+            self.done, self.converged, self.reason = True, converged, reason
+            self.event(f"mission done: {reason}")
+
+    def entropy_stats(self) -> tuple[float, float]:
+        H = self.nodes.entropy
+        return (float(H.mean()), float(H.max())) if len(H) else (0.0, 0.0)
+
+    def is_converged(self) -> bool:
+        """Paper: coverage >= 95% and every node's entropy below 0.7 (both configurable)."""
+        semantic_ok = bool(np.all(self.nodes.entropy < self.cfg.entropy_threshold))  # vacuous for an empty graph
+        return self.coverage.coverage >= self.cfg.coverage_threshold and semantic_ok
+
+    # -- one step -------------------------------------------------------------------------------------------------
+    def next_goal(self) -> Goal | None:
+        """The next viewpoint as a Goal, or None when the mission is over (then ``done`` and ``reason`` are set)."""
+        if self.done:
+            return None
+        if self.step >= self.max_steps:
+            self.finish(f"observation cap of {self.max_steps} reached")
+            return None
+        decision: Decision | None = None
+        if self.method == "lawnmower":
+            if self._sweep_index >= len(self.sweep):
+                self.finish("lawnmower sweep complete" if len(self.sweep) else "no reachable sweep viewpoint")
+                return None
+            x, y, yaw = (float(v) for v in self.sweep[self._sweep_index])
+            kind, reason = "lawnmower", f"sweep viewpoint {self._sweep_index + 1}/{len(self.sweep)}"
+            scores = {"sweep_index": float(self._sweep_index)}
+            self._sweep_index += 1
+        else:
+            if self.nodes.n == 0 and self.step == 0:
+                self.event("graph is empty: geometric candidates only")
+            decision, why = self.planner.decide(self.nodes, self.pose[:2], self.memory)
+            if decision is None:
+                self.finish(why)
+                return None
+            if decision.scores["S_final"] <= 0.0:
+                self.finish("no candidate with any certainty or coverage gain left")
+                return None
+            x, y, yaw, kind, scores = decision.x_m, decision.y_m, decision.yaw_rad, decision.kind, decision.scores
+            reason = (f"ring of node {decision.target_node_id}" if decision.target_node_id is not None
+                      else "geometric coverage")
+            if decision.focus_node_id is not None:
+                reason += f"; mainly resolves node {decision.focus_node_id}"
+            scores = {**scores, **{f"t_{k}_ms": 1000.0 * v for k, v in decision.timings_s.items()}}
+        goal = Goal(goal_id=self._next_goal_id, x_m=x, y_m=y, yaw_rad=yaw, kind=kind, reason=reason,
+                    scores=scores, stamp_s=self.clock())
+        self._next_goal_id += 1
+        self._pending = _Pending(goal=goal, decision=decision, nodes_before=self.nodes)
+        self._last_goal = goal
+        self.step += 1
+        return goal
+
+    def on_result(self, result: GoalResult | None) -> None:
+        """Account for the sim's answer to the pending goal (None: it timed out)."""
+        pending = self._pending
+        if pending is None:
+            return
+        gid = pending.goal.goal_id
+        if result is None:
+            self.consecutive_failures += 1
+            self.event(f"goal {gid} result timeout after {self.cfg.goal_timeout_s:.0f} s")
+            if self.consecutive_failures >= self.cfg.max_consecutive_failures:
+                self.finish(f"{self.consecutive_failures} goals in a row without a result")
+            return
+        self.consecutive_failures = 0
+        pending.result = result
+        prev = self.pose
+        self.pose = (result.base_pose.x_m, result.base_pose.y_m, result.base_pose.yaw_rad)
+        self._last_achieved = result.base_pose
+        moved = math.hypot(self.pose[0] - prev[0], self.pose[1] - prev[1])
+        self.path_length_m += result.path_length_m if result.path_length_m > 0 else moved
+        if not result.reached:
+            self.event(f"goal {gid} unreachable: {result.reason or 'no reason given'}")
+            self.memory.unreachable_xy.append((pending.goal.x_m, pending.goal.y_m))
+        offset = math.hypot(self.pose[0] - pending.goal.x_m, self.pose[1] - pending.goal.y_m)
+        if result.reached and offset > 0.05:
+            log.info("achieved pose differs", extra=kv(goal_id=gid, offset_m=round(offset, 3)))
+        if result.frame_id >= 0:
+            # Covered cells follow the pose actually achieved, not the one requested.
+            self.coverage.observe(*self.pose)
+
+    def on_graph(self, graph: SceneGraph | None, *, source: str = "update") -> None:
+        """Take the graph after the step's frame (None: neither the update nor graph/state arrived)."""
+        if graph is None:
+            self.event("graph unavailable: keeping the previous graph")
+            return
+        self.graph = graph
+        self.nodes = nodes_from_graph(graph)
+        if source != "update":
+            log.info("graph taken from graph/state", extra=kv(source=source, frame_id=graph.frame_id))
+        self._review_focus()
+
+    def _review_focus(self) -> None:
+        pending = self._pending
+        if (not self.cfg.adaptive or self.method != "scout" or pending is None or pending.decision is None
+                or pending.result is None or pending.result.frame_id < 0):
+            return
+        dec = pending.decision
+        node_id = dec.focus_node_id
+        if node_id is None:
+            return
+        before = pending.nodes_before.index_of(node_id)
+        after = self.nodes.index_of(node_id)
+        if before is None or after is None:
+            self.fail_count.pop(node_id, None)
+            return
+        x, y, yaw = self.pose
+        vis_achieved = self.planner.predicted_vis(self.nodes, node_id, x, y, yaw)
+        gid = pending.goal.goal_id
+        if vis_achieved < self.cfg.reach_vis_fraction * dec.focus_vis:
+            self.event(f"goal {gid}: achieved pose sees node {node_id} at Vis {vis_achieved:.3f} "
+                       f"vs {dec.focus_vis:.3f} planned (pose miss)")
+            return
+        drop = float(pending.nodes_before.entropy[before] - self.nodes.entropy[after])
+        if drop >= self.cfg.stall_min_gain_fraction * dec.focus_dH:
+            self.fail_count[node_id] = 0
+            if node_id in self.memory.stubborn:
+                self.memory.stubborn.discard(node_id)
+                self.memory.failed_bearings.pop(node_id, None)
+                self.event(f"node {node_id} progressing again")
+            return
+        n = self.fail_count.get(node_id, 0) + 1
+        self.fail_count[node_id] = n
+        c = self.nodes.centers[after]
+        self.memory.failed_bearings.setdefault(node_id, []).append(math.atan2(y - c[1], x - c[0]))
+        if n >= self.cfg.stall_give_up and node_id not in self.memory.given_up:
+            self.memory.given_up.add(node_id)
+            self.memory.stubborn.discard(node_id)
+            self.event(f"node {node_id} unresolved after {n} views: dropped from planning")
+        elif n >= self.cfg.stall_patience and node_id not in self.memory.stubborn and (
+                node_id not in self.memory.given_up):
+            self.memory.stubborn.add(node_id)
+            self.event(f"node {node_id} unresolved after {n} views: widening its ring, avoiding failed bearings")
+
+    def end_step(self) -> MissionStatus:
+        """Close the step: convergence and cap checks, then the step's status (done=True on the last one)."""
+        converged = self.is_converged()
+        stop_on_conv = self.method == "scout" or self.cfg.lawnmower_stop_on_convergence
+        if converged and stop_on_conv:
+            self.finish("converged", converged=True)
+        elif self.step >= self.max_steps and not self.done:
+            self.finish(f"observation cap of {self.max_steps} reached")
+        self.converged = converged
+        self._pending = None
+        return self.status()
+
+    def status(self) -> MissionStatus:
+        """The current status; takes (and clears) the events recorded since the last one."""
+        mean_h, max_h = self.entropy_stats()
+        events, self.events = self.events, []
+        return MissionStatus(
+            mission_id=self.mission_id, method=self.method, step=self.step, max_steps=self.max_steps,
+            coverage=float(self.coverage.coverage), mean_entropy=mean_h, max_entropy=max_h, n_nodes=self.nodes.n,
+            n_edges=len(self.graph.edges) if self.graph is not None else 0, converged=self.converged,
+            done=self.done, reason=self.reason, path_length_m=self.path_length_m, goal=self._last_goal,
+            achieved_pose=self._last_achieved, events=events[-50:], stamp_s=self.clock(),
+        )
+
+
+class MissionIO(Protocol):
+    """What the mission loop needs from the outside world (the bus, or a test double)."""
+
+    def publish_goal(self, goal: Goal) -> None: ...
+    def wait_goal_result(self, goal_id: int, timeout_s: float) -> GoalResult | None: ...
+    def wait_graph_update(self, frame_id: int, timeout_s: float) -> SceneGraph | None: ...
+    def query_graph_state(self) -> SceneGraph | None: ...
+    def query_map_and_robot(self) -> tuple[OccupancyMap | None, RobotDescription | None]: ...
+    def publish_status(self, status: MissionStatus) -> None: ...
+    def should_stop(self) -> bool: ...
+    def restarted(self) -> set[str]: ...
+
+
+def run_mission(mission: Mission, io: MissionIO) -> MissionStatus:
+    """Drive a mission to its end; every wait is bounded, every fallback is logged as a status event."""
+    cfg = mission.cfg
+    mission.event(f"mission {mission.mission_id} started ({mission.method}, {mission.max_steps} observations)")
+    io.publish_status(mission.status())
+    last: MissionStatus | None = None
+    while not mission.done:
+        if io.should_stop():
+            mission.finish("stopped by command")
+            break
+        back = io.restarted()
+        if "sim" in back:
+            occ, robot = io.query_map_and_robot()
+            mission.on_sim_restart(occ, robot)
+        if "graph" in back:
+            mission.event("graph service restarted: re-read graph/state")
+            mission.on_graph(io.query_graph_state(), source="state after graph restart")
+        goal = mission.next_goal()
+        if goal is None:
+            break
+        io.publish_goal(goal)
+        result = io.wait_goal_result(goal.goal_id, cfg.goal_timeout_s)
+        if result is None and io.should_stop():
+            mission.finish("stopped by command")
+            break
+        mission.on_result(result)
+        if result is not None and result.frame_id >= 0:
+            graph = io.wait_graph_update(result.frame_id, cfg.graph_timeout_s)
+            if graph is not None:
+                mission.on_graph(graph)
+            elif io.should_stop():
+                mission.finish("stopped by command")
+                break
+            else:
+                mission.event(f"graph update timeout for frame {result.frame_id}: queried graph/state")
+                mission.on_graph(io.query_graph_state(), source="state")
+        last = mission.end_step()
+        io.publish_status(last)
+    if last is None or not last.done:
+        last = mission.status()
+        io.publish_status(last)
+    return last

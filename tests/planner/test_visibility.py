@@ -1,0 +1,94 @@
+"""Vis(v, i) by ray casting, on boxes whose ray counts can be worked out by hand."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.geometry import PinholeIntrinsics, camera_pose
+from services.planner.visibility import VisibilityModel, camera_rotations, enclosing_mask
+
+H_CAM = 1.0
+# 100x100 image, f = 100, stride 10: ray slopes (u + 0.5 - 50)/100 = -0.445, -0.345, ..., 0.455 (10 per axis).
+INTR = PinholeIntrinsics(width=100, height=100, fx=100.0, fy=100.0, cx=50.0, cy=50.0)
+
+
+def model(boxes: list[tuple[tuple[float, float, float], tuple[float, float, float]]], **kw) -> VisibilityModel:
+    lo = np.array([b[0] for b in boxes], dtype=float)
+    hi = np.array([b[1] for b in boxes], dtype=float)
+    args = {"intrinsics": INTR, "camera_height_m": H_CAM, "camera_pitch_rad": 0.0, "stride_px": 10,
+            "max_range_m": 10.0}
+    args.update(kw)
+    return VisibilityModel(lo, hi, **args)
+
+
+TARGET = ((2.0, -0.5, H_CAM - 0.5), (2.2, 0.5, H_CAM + 0.5))
+
+
+def test_single_box_fraction_of_rays() -> None:
+    # A ray enters the front face (x = 2, |y|, |z - h| <= 0.5) iff both slopes are within 0.25: 5 of 10 per axis.
+    vm = model([TARGET])
+    assert vm.n_rays == 100
+    vis = vm.compute(np.array([[0.0, 0.0]]), np.array([0.0]))
+    assert vis[0, 0] == pytest.approx(25 / 100)
+    # Looking away, nothing is seen (and nothing is cast).
+    vis = vm.compute(np.array([[0.0, 0.0]]), np.array([math.pi]))
+    assert vis[0, 0] == 0.0
+    assert vm.last_rays_cast == 0
+
+
+def test_occluder_in_front_takes_the_first_hit() -> None:
+    # Occluder at x in [1, 1.1], world y in [0, 0.5]: it takes the rays with world slope y/x in [0, 0.5] and
+    # |vertical slope| <= 0.5. Camera right is world -y, so of the target's 5 columns (world slopes 0.245, 0.145,
+    # 0.045, -0.055, -0.155) the first three are hidden: target 2 x 5 = 10 rays; occluder 5 x 10 = 50 rays.
+    occluder = ((1.0, 0.0, H_CAM - 0.5), (1.1, 0.5, H_CAM + 0.5))
+    vm = model([TARGET, occluder])
+    vis = vm.compute(np.array([[0.0, 0.0]]), np.array([0.0]))
+    assert vis[0, 0] == pytest.approx(10 / 100)
+    assert vis[0, 1] == pytest.approx(50 / 100)
+
+
+def test_matches_a_brute_force_cast_of_every_ray() -> None:
+    rng = np.random.default_rng(3)
+    centers = rng.uniform([1.0, -1.5, 0.3], [4.0, 1.5, 1.5], size=(12, 3))
+    half = rng.uniform(0.05, 0.3, size=(12, 3))
+    boxes = [(tuple(c - h), tuple(c + h)) for c, h in zip(centers, half, strict=True)]
+    vm = model(boxes, enclosing_boxes_occlude=True)
+    xy = np.array([[0.0, 0.0], [0.5, 0.8], [0.2, -0.6]])
+    yaw = np.array([0.0, -0.4, 0.5])
+    fast = vm.compute(xy, yaw)
+    for c in range(len(xy)):
+        R = camera_pose(x_m=xy[c, 0], y_m=xy[c, 1], yaw_rad=yaw[c], height_m=H_CAM, pitch_rad=0.0)[:3, :3]
+        d = vm.ray_cam.reshape(-1, 3) @ R.T
+        rays = np.concatenate([np.tile([xy[c, 0], xy[c, 1], H_CAM], (len(d), 1)), d], axis=1)
+        node = vm._cast(rays)  # every ray of R(v), no culling
+        brute = np.bincount(node[node >= 0], minlength=len(boxes)) / vm.n_rays
+        np.testing.assert_allclose(fast[c], brute, atol=1e-7)
+    assert fast.sum() > 0
+
+
+def test_out_of_range_is_not_seen() -> None:
+    far = ((5.0, -0.5, H_CAM - 0.5), (5.2, 0.5, H_CAM + 0.5))
+    assert model([far], max_range_m=4.0).compute(np.zeros((1, 2)), np.zeros(1))[0, 0] == 0.0
+    assert model([far], max_range_m=6.0).compute(np.zeros((1, 2)), np.zeros(1))[0, 0] > 0.0
+
+
+def test_enclosing_box_rule() -> None:
+    shelf = ((1.5, -1.5, 0.0), (3.0, 1.5, 2.0))  # contains the target's centre
+    paper = model([TARGET, shelf], enclosing_boxes_occlude=True).compute(np.zeros((1, 2)), np.zeros(1))
+    assert paper[0, 0] == 0.0  # the shelf's front face hides its contents
+    ours = model([TARGET, shelf]).compute(np.zeros((1, 2)), np.zeros(1))
+    assert ours[0, 0] == pytest.approx(0.25)
+    assert ours[0, 1] == pytest.approx(0.75)  # every other ray hits the shelf (it spans the whole view)
+    assert enclosing_mask(np.array([TARGET[0], shelf[0]]), np.array([TARGET[1], shelf[1]]),
+                          np.array([[2.1, 0.0, 1.0], [2.25, 0.0, 1.0]])).tolist() == [False, True]
+
+
+def test_camera_rotations_match_common_geometry() -> None:
+    yaws = np.array([0.0, 0.7, -2.0, 3.1])
+    R = camera_rotations(yaws, 0.3)
+    for k, y in enumerate(yaws):
+        T = camera_pose(x_m=0.0, y_m=0.0, yaw_rad=float(y), height_m=1.0, pitch_rad=0.3)
+        np.testing.assert_allclose(R[k], T[:3, :3], atol=1e-12)
