@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import threading
 
 from common import keys as K
 from common.bus import Mailbox, Node
@@ -20,29 +19,35 @@ from services.sim.world import World
 log = logging.getLogger("scout.sim")
 
 
-def _worker(node: Node, sim: Simulator, box: Mailbox, frame_pub, result_pub) -> None:  # type: ignore[no-untyped-def]
-    dropped_seen = 0
-    while not node.stopping.is_set():
-        goal = box.get(timeout_s=0.2)
-        if box.dropped != dropped_seen:
+class _GoalServer:
+    """Handles the newest goal, one per call. Called on the main thread: pybullet's EGL context belongs to the
+    thread that created it, and rendering from another thread crashes the process (SIGSEGV with Mesa llvmpipe)."""
+
+    def __init__(self, node: Node, sim: Simulator, box: Mailbox, frame_pub, result_pub) -> None:  # type: ignore[no-untyped-def]
+        self.node, self.sim, self.box, self.frame_pub, self.result_pub = node, sim, box, frame_pub, result_pub
+        self.dropped_seen = 0
+
+    def __call__(self) -> None:
+        goal = self.box.get(timeout_s=0.2)
+        if self.box.dropped != self.dropped_seen:
             # Newest-wins: a goal that arrived while another was being handled replaced an older one.
-            log.warning("goals superseded before handling", extra=kv(count=box.dropped - dropped_seen))
-            dropped_seen = box.dropped
+            log.warning("goals superseded before handling", extra=kv(count=self.box.dropped - self.dropped_seen))
+            self.dropped_seen = self.box.dropped
         if goal is None:
-            continue
+            return
         try:
-            step = sim.handle_goal(goal)
-        except Exception:  # a render or planning failure must not end the worker: count it and answer the goal
-            node.count("errors.goal")
+            step = self.sim.handle_goal(goal)
+        except Exception:  # a render or planning failure must not end the service: count it, log it, go on
+            self.node.count("errors.goal")
             log.exception("goal failed", extra=kv(goal_id=goal.goal_id))
-            continue
+            return
         if step.frame is not None:
-            frame_pub.put(step.frame)  # the frame goes first: a planner that sees the result can rely on it
-            node.count("frames")
+            self.frame_pub.put(step.frame)  # the frame goes first: a planner that sees the result can rely on it
+            self.node.count("frames")
         else:
-            node.count("goals.unreachable")
+            self.node.count("goals.unreachable")
             log.warning("goal unreachable", extra=kv(goal_id=goal.goal_id, reason=step.result.reason))
-        result_pub.put(step.result)
+        self.result_pub.put(step.result)
         p = step.result.base_pose
         log.info("goal handled", extra=kv(goal_id=goal.goal_id, reached=step.result.reached,
                                           frame_id=step.result.frame_id, x_m=round(p.x_m, 3), y_m=round(p.y_m, 3),
@@ -73,12 +78,8 @@ def run(cfg: SimConfig) -> None:
             node.queryable(K.GROUND_TRUTH, lambda _req: ground_truth)
             node.queryable(K.ROBOT, lambda _req: robot)
             box = node.subscribe_latest(K.GOAL)
-            worker = threading.Thread(target=_worker, args=(node, sim, box, frame_pub, result_pub), name="sim-goals",
-                                      daemon=True)
-            worker.start()
             log.info("sim ready", extra=kv(renderer=world.renderer_name))
-            node.spin()
-            worker.join(timeout=5.0)
+            node.spin(tick=_GoalServer(node, sim, box, frame_pub, result_pub), period_s=0.001)
     finally:
         world.close()
 

@@ -1,0 +1,123 @@
+"""Configuration of the perception service (``SCOUT_<FIELD>`` environment variables override the defaults)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from common.bus import BusConfig
+
+#: Default open vocabulary: the labels of both scenes plus distractors that look alike in text or in images.
+DEFAULT_VOCABULARY: tuple[str, ...] = (
+    "cereal box",
+    "canister",
+    "clock",
+    "stapler",
+    "toy",
+    "can",
+    "mug",
+    "bottle",
+    "book",
+    "lamp",
+    "shelf",
+    "tray",
+    "container",
+    "cup",
+    "bowl",
+    "jar",
+    "box",
+    "vase",
+    "plant",
+    "phone",
+)
+
+Backend = Literal["embedded", "simulated", "openvocab"]
+Device = Literal["auto", "cpu", "cuda"]
+
+
+@dataclass(kw_only=True)
+class PerceptionConfig:
+    """Parameters of the per-frame open-vocabulary observation extraction (paper: D_t = {d_j^t})."""
+
+    bus: BusConfig = field(default_factory=BusConfig)
+    log_level: str = "INFO"
+    log_json: bool = False
+
+    backend: Backend = "embedded"
+    #: The label vocabulary L, free text (SCOUT_VOCABULARY="mug,clock,cereal box").
+    vocabulary: list[str] = field(default_factory=lambda: list(DEFAULT_VOCABULARY))
+    #: f_vis = w * f(crop) + (1 - w) * f(masked crop), then L2-normalised (paper: "fused by a weighted sum").
+    #: None: the backend's measured default (embedded 1.0, see docs/perception.md; openvocab 0.5).
+    fusion_weight_crop: float | None = None
+    #: Temperature tau of the in-frame belief q(c) = softmax(tau * cos(f_vis, e_c)) used for label_scores.
+    tau: float = 30.0
+    #: DBSCAN denoising of the lifted support points (metres, count), after a voxel downsample of voxel_m.
+    dbscan_eps_m: float = 0.03
+    dbscan_min_points: int = 8
+    voxel_m: float = 0.01
+    #: Observations below these are dropped (pixels of mask, support points after denoising, detector score).
+    min_mask_pixels: int = 120
+    min_points: int = 15
+    min_confidence: float = 0.0
+    #: Valid depth range (metres); depth outside counts as no return.
+    max_depth_m: float = 8.0
+
+    # -- embedded backend -------------------------------------------------------------------------------------
+    #: Merge SSD-MobileNet COCO boxes into the class-agnostic depth/colour proposals.
+    use_ssd: bool = False
+    ssd_score_threshold: float = 0.5
+    #: ConSE: number T of top ImageNet classes whose text embeddings are mixed.
+    conse_top_k: int = 10
+    #: Centre the text space on the mean ImageNet class-name embedding (removes the shared "object" direction).
+    center_text_space: bool = True
+    #: CSLS hubness correction of label scores, as one extra embedding coordinate (D = 385).
+    csls: bool = True
+    #: Largest extent (m) an instance may have; bigger clusters are structure (walls, furniture sides).
+    max_instance_extent_m: float = 0.9
+    #: Context margin around the box crop, as a fraction of the box size.
+    crop_margin: float = 0.5
+
+    # -- simulated backend ------------------------------------------------------------------------------------
+    seed: int = 0
+    #: How long to wait for sim/ground_truth (labels of the segmentation ids).
+    ground_truth_timeout_s: float = 5.0
+
+    # -- openvocab backend ------------------------------------------------------------------------------------
+    detector_model: str = "IDEA-Research/grounding-dino-tiny"
+    segmenter_model: str = "facebook/sam-vit-base"
+    embedder_model: str = "openai/clip-vit-base-patch32"
+    device: Device = "auto"
+    box_threshold: float = 0.35
+    text_threshold: float = 0.25
+
+    #: How long the worker waits for a frame before re-checking for shutdown.
+    poll_s: float = 0.2
+
+    def __post_init__(self) -> None:
+        labels = [str(v).strip() for v in self.vocabulary]
+        if not labels or any(not v for v in labels):
+            raise ValueError("vocabulary must be a non-empty list of non-empty labels")
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"vocabulary labels must be unique, got {labels}")
+        self.vocabulary = labels
+        if self.backend not in ("embedded", "simulated", "openvocab"):
+            raise ValueError(f"backend must be embedded, simulated or openvocab, got {self.backend!r}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"device must be auto, cpu or cuda, got {self.device!r}")
+        if self.fusion_weight_crop is not None and not 0.0 <= self.fusion_weight_crop <= 1.0:
+            raise ValueError(f"fusion_weight_crop must be in [0, 1], got {self.fusion_weight_crop}")
+        if self.tau <= 0:
+            raise ValueError(f"tau must be positive, got {self.tau}")
+        if self.dbscan_eps_m <= 0 or self.dbscan_min_points < 1 or self.voxel_m < 0:
+            raise ValueError("dbscan_eps_m must be > 0, dbscan_min_points >= 1 and voxel_m >= 0")
+        if self.min_mask_pixels < 1 or self.min_points < 1:
+            raise ValueError("min_mask_pixels and min_points must be >= 1")
+        for name in ("min_confidence", "ssd_score_threshold", "box_threshold", "text_threshold"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.conse_top_k < 1:
+            raise ValueError(f"conse_top_k must be >= 1, got {self.conse_top_k}")
+        if self.max_depth_m <= 0 or self.max_instance_extent_m <= 0 or self.crop_margin < 0:
+            raise ValueError("max_depth_m and max_instance_extent_m must be > 0, crop_margin >= 0")
+        if self.ground_truth_timeout_s <= 0 or self.poll_s <= 0:
+            raise ValueError("ground_truth_timeout_s and poll_s must be positive")

@@ -1,0 +1,27 @@
+# dora-hub style description of the perception service
+id: perception
+description: Per-frame open-vocabulary object observations (mask, world support points, f_vis, f_text, label scores)
+run: python -m services.perception [--config PATH]
+inputs:
+  sim/frame: Frame (newest wins; dropped frames counted as dropped.sim/frame)
+outputs:
+  perception/observations: Observations (one per processed frame, possibly empty; backend field names the backend)
+queryables:
+  perception/vocabulary: Vocabulary (labels and their L2-normalised embeddings e_c, same space as f_vis)
+queries:
+  sim/ground_truth: GroundTruth (simulated backend only, labels of segmentation ids)
+env:
+  SCOUT_BACKEND: embedded | simulated | openvocab (default embedded)
+  SCOUT_VOCABULARY: comma-separated labels
+  SCOUT_FUSION_WEIGHT_CROP: f_vis fusion weight of the box crop (1 - w for the masked crop)
+  SCOUT_TAU: temperature of label_scores
+  SCOUT_DBSCAN_EPS_M: DBSCAN radius (m)
+  SCOUT_DBSCAN_MIN_POINTS: DBSCAN core size
+  SCOUT_USE_SSD: merge SSD-MobileNet COCO boxes (embedded)
+  SCOUT_SEED: sensor-model seed (simulated)
+  SCOUT_DETECTOR_MODEL: Grounding DINO id or folder (openvocab)
+  SCOUT_SEGMENTER_MODEL: SAM id or folder (openvocab)
+  SCOUT_EMBEDDER_MODEL: CLIP id or folder (openvocab)
+  SCOUT_DEVICE: auto | cpu | cuda (openvocab)
+  SCOUT_BUS__CONNECT: bus endpoints
+  SCOUT_LOG_LEVEL: INFO

@@ -1,0 +1,153 @@
+"""``simulated`` backend: privileged masks plus a seeded sensor model of label evidence (for planner studies).
+
+Masks are the simulator's segmentation (object id per pixel, -1 background); an id's true label comes from
+``sim/ground_truth``. The visual embedding is synthesised in the MiniLM text space, so that the graph's in-frame
+belief q(c) = softmax(tau cos(f_vis, e_c)) behaves like a real open-vocabulary detector:
+
+    quality  s = g_vis * g_area * g_angle                       in [0, 1]
+      g_vis   = clip(v / V_FULL, 0, 1)       v = visible pixels / pixels of the projected 3D box hull
+      g_area  = 1 - exp(-A / A_REF)          A = visible pixels
+      g_angle = 1 - a * (1 - |cos theta|) * ANGLE_LOSS
+                a = 1 - min(extent_xy) / max(extent_xy) (flatness), theta = angle between the viewing ray and the
+                normal of the object's widest vertical face (a flat box seen edge-on is hard; a mug is not)
+    alpha    = s + (1 - s) * u,   u ~ U(0, 1)
+    confuser c' ~ P(c') ∝ exp(KAPPA cos(e_true, e_c')), c' != true label  (text-close labels are confused)
+    f_vis    = normalize(alpha e_true + (1 - alpha) e_c' + ETA (1 - s) xi),   xi ~ N(0, I / D)
+
+With s = 1 the evidence is the true label's embedding; as s falls the evidence is flatter (noise) and more
+often points at a text-similar label. Draws use numpy's PCG64 seeded by (seed, frame_id, object_id), so a run is
+reproducible. Every observation it makes is published with backend="simulated".
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from common.geometry import project
+from common.messages import Frame, GroundTruth, GroundTruthObject
+
+from .core import Proposal, mask_bbox
+from .text import MiniLMEncoder, l2_normalize
+
+V_FULL = 0.75  # a fully visible object fills about this share of its box hull
+A_REF = 800.0  # pixels
+ANGLE_LOSS = 0.7
+KAPPA = 10.0
+ETA = 0.8
+
+
+def sensor_quality(*, visible_fraction: float, area_px: float, view_angle_rad: float, flatness: float) -> float:
+    """Sensor-model quality s = g_vis * g_area * g_angle in [0, 1] (see module docstring)."""
+    g_vis = min(max(visible_fraction / V_FULL, 0.0), 1.0)
+    g_area = 1.0 - math.exp(-max(area_px, 0.0) / A_REF)
+    g_angle = 1.0 - min(max(flatness, 0.0), 1.0) * (1.0 - abs(math.cos(view_angle_rad))) * ANGLE_LOSS
+    return g_vis * g_area * g_angle
+
+
+def box_hull_pixels(obj: GroundTruthObject, frame: Frame) -> int:
+    """Pixels covered by the convex hull of the projected corners of the object's box (unclipped area)."""
+    lo, hi = obj.box_min, obj.box_max
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    uv, z = project(corners, frame.intrinsics, frame.T_world_cam)
+    uv = uv[z > 0.05]
+    if len(uv) < 3:
+        return 0
+    hull = cv2.convexHull(uv.astype(np.float32))
+    return round(cv2.contourArea(hull))
+
+
+def view_geometry(obj: GroundTruthObject, T_world_cam: np.ndarray) -> tuple[float, float]:
+    """(theta, flatness): angle of the horizontal viewing ray to the widest face's normal, and box flatness."""
+    ext = np.asarray(obj.box_max) - np.asarray(obj.box_min)
+    sx, sy = float(ext[0]), float(ext[1])
+    flatness = 1.0 - min(sx, sy) / max(sx, sy, 1e-9)
+    centre = (np.asarray(obj.box_min) + np.asarray(obj.box_max)) / 2.0
+    ray = centre[:2] - T_world_cam[:2, 3]
+    norm = float(np.linalg.norm(ray))
+    if norm < 1e-9:
+        return 0.0, flatness
+    normal = np.array([1.0, 0.0]) if sx < sy else np.array([0.0, 1.0])  # the widest face is across the thin axis
+    return math.acos(min(1.0, abs(float(ray @ normal)) / norm)), flatness
+
+
+class SimulatedSensor:
+    """Detector, segmenter and embedder of the ``simulated`` backend (one object, three roles)."""
+
+    def __init__(self, *, encoder: MiniLMEncoder, seed: int = 0) -> None:
+        self.encoder = encoder
+        self.model_id = encoder.model_id
+        self.dim = encoder.dim
+        self.seed = seed
+        self.objects: dict[int, GroundTruthObject] = {}
+
+    def set_ground_truth(self, gt: GroundTruth) -> None:
+        """Labels and boxes of the simulator's object ids."""
+        self.objects = {o.object_id: o for o in gt.objects}
+
+    # -- detector ---------------------------------------------------------------------------------------------
+    def detect(self, frame: Frame, labels: Sequence[str]) -> list[Proposal]:
+        """One proposal per known object id present in the privileged segmentation (mask included)."""
+        seg = frame.segmentation
+        if seg is None:
+            return []
+        ids, counts = np.unique(seg[seg >= 0], return_counts=True)
+        out = []
+        for oid, n in zip(ids.tolist(), counts.tolist(), strict=True):
+            obj = self.objects.get(int(oid))
+            if obj is None:
+                continue
+            mask = seg == oid
+            box = mask_bbox(mask)
+            assert box is not None
+            hull = box_hull_pixels(obj, frame)
+            out.append(Proposal(box_xyxy=box, score=1.0, mask=mask, object_id=int(oid),
+                                extras={"visible_fraction": n / hull if hull > 0 else 0.0, "area_px": float(n)}))
+        return out
+
+    # -- segmenter --------------------------------------------------------------------------------------------
+    def segment(self, frame: Frame, proposals: list[Proposal]) -> list[Proposal]:
+        """Masks already come from the segmentation."""
+        return proposals
+
+    # -- embedder ---------------------------------------------------------------------------------------------
+    def embed_text(self, texts: Sequence[str]) -> np.ndarray:
+        """MiniLM embeddings (the same space as the vocabulary)."""
+        return self.encoder.encode(list(texts))
+
+    def embed_instances(self, frame: Frame, proposals: list[Proposal], *, fusion_weight_crop: float,
+                        labels: Sequence[str]) -> np.ndarray:
+        """Synthetic f_vis per proposal from the sensor model (``fusion_weight_crop`` plays no role here)."""
+        label_emb = self.encoder.encode(list(labels))
+        out = np.zeros((len(proposals), self.dim), dtype=np.float32)
+        for i, prop in enumerate(proposals):
+            obj = self.objects[prop.object_id]
+            theta, flat = view_geometry(obj, frame.T_world_cam)
+            s = sensor_quality(visible_fraction=prop.extras.get("visible_fraction", 1.0),
+                               area_px=prop.extras.get("area_px", float(prop.mask.sum()) if prop.mask is not None
+                                                       else 0.0),
+                               view_angle_rad=theta, flatness=flat)
+            prop.extras["quality"] = s
+            out[i] = self.evidence(true_label=obj.label, labels=labels, label_emb=label_emb, quality=s,
+                                   frame_id=frame.frame_id, object_id=prop.object_id)
+        return out
+
+    def evidence(self, *, true_label: str, labels: Sequence[str], label_emb: np.ndarray, quality: float,
+                 frame_id: int, object_id: int) -> np.ndarray:
+        """f_vis = normalize(alpha e_true + (1 - alpha) e_c' + ETA (1 - s) xi), seeded by (seed, frame, object)."""
+        rng = np.random.default_rng([self.seed & 0xFFFFFFFF, frame_id & 0xFFFFFFFF, object_id & 0xFFFFFFFF])
+        e_true = self.encoder.encode([true_label])[0]
+        s = min(max(quality, 0.0), 1.0)
+        alpha = s + (1.0 - s) * rng.uniform()
+        others = [j for j, lab in enumerate(labels) if lab != true_label]
+        if others:
+            logits = KAPPA * (label_emb[others] @ e_true)
+            p = np.exp(logits - logits.max())
+            e_conf = label_emb[others[rng.choice(len(others), p=p / p.sum())]]
+        else:
+            e_conf = e_true
+        xi = rng.standard_normal(self.dim) / math.sqrt(self.dim)
+        return l2_normalize(alpha * e_true + (1.0 - alpha) * e_conf + ETA * (1.0 - s) * xi)

@@ -1,0 +1,85 @@
+"""The simulated sensor model: quality terms, determinism, and confusions that follow text similarity."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.messages import GroundTruthObject
+from services.perception.simulated import SimulatedSensor, sensor_quality, view_geometry
+
+
+def test_sensor_quality_terms() -> None:
+    big = 1e9
+    assert sensor_quality(visible_fraction=0.75, area_px=big, view_angle_rad=0.0, flatness=1.0) == pytest.approx(1.0)
+    # half of V_FULL visible, area = A_REF: 0.5 * (1 - e^-1)
+    assert sensor_quality(visible_fraction=0.375, area_px=800, view_angle_rad=0.0, flatness=0.0) == pytest.approx(
+        0.5 * (1 - math.exp(-1)))
+    # a flat object seen edge-on keeps 1 - 0.7 of its quality; a round one (flatness 0) keeps all
+    assert sensor_quality(visible_fraction=1.0, area_px=big, view_angle_rad=math.pi / 2, flatness=1.0) == (
+        pytest.approx(0.3))
+    assert sensor_quality(visible_fraction=1.0, area_px=big, view_angle_rad=math.pi / 2, flatness=0.0) == (
+        pytest.approx(1.0))
+    assert sensor_quality(visible_fraction=0.0, area_px=big, view_angle_rad=0.0, flatness=0.0) == 0.0
+
+
+def test_view_geometry_of_a_flat_box() -> None:
+    # thin along x (0.1) and wide along y (0.4): the wide face's normal is x
+    obj = GroundTruthObject(object_id=1, label="cereal box", box_min=np.array([1.9, -0.2, 0.4]),
+                            box_max=np.array([2.0, 0.2, 0.7]))
+    T = np.eye(4)
+    theta, flat = view_geometry(obj, T)  # camera at the origin, looking along +x at the wide face
+    assert flat == pytest.approx(0.75)
+    assert theta == pytest.approx(0.0, abs=1e-6)
+    T[:3, 3] = [1.95, -2.0, 0.5]  # from the side: edge-on
+    theta, _ = view_geometry(obj, T)
+    assert theta == pytest.approx(math.pi / 2, abs=1e-6)
+
+
+@pytest.fixture(scope="module")
+def sensor(encoder) -> SimulatedSensor:  # type: ignore[no-untyped-def]
+    return SimulatedSensor(encoder=encoder, seed=7)
+
+
+LABELS = ["mug", "cup", "clock", "stapler", "cereal box"]
+
+
+def test_perfect_quality_gives_the_true_label_embedding(sensor: SimulatedSensor) -> None:
+    emb = sensor.embed_text(LABELS)
+    f = sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=1.0, frame_id=1, object_id=3)
+    assert float(f @ emb[0]) == pytest.approx(1.0, abs=1e-5)
+
+
+def test_evidence_is_seeded(sensor: SimulatedSensor, encoder) -> None:  # type: ignore[no-untyped-def]
+    emb = sensor.embed_text(LABELS)
+    kw = dict(true_label="mug", labels=LABELS, label_emb=emb, quality=0.3, object_id=3)
+    a = sensor.evidence(frame_id=1, **kw)
+    assert np.array_equal(a, sensor.evidence(frame_id=1, **kw))
+    assert not np.allclose(a, sensor.evidence(frame_id=2, **kw))
+    other = SimulatedSensor(encoder=encoder, seed=8)
+    assert not np.allclose(a, other.evidence(frame_id=1, **kw))
+
+
+def test_low_quality_confuses_text_similar_labels(sensor: SimulatedSensor) -> None:
+    emb = sensor.embed_text(LABELS)
+    wins = {lab: 0 for lab in LABELS}
+    for fid in range(300):
+        f = sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=0.05, frame_id=fid, object_id=1)
+        wins[LABELS[int(np.argmax(emb @ f))]] += 1
+    wrong = {k: v for k, v in wins.items() if k != "mug"}
+    assert 0 < sum(wrong.values()) < 250  # evidence is weak but not useless
+    assert max(wrong, key=wrong.get) == "cup"  # the text-closest label (cos 0.71) takes most errors
+    high = [int(np.argmax(emb @ sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=0.9,
+                                                frame_id=fid, object_id=1))) for fid in range(100)]
+    assert high.count(0) == 100
+
+
+def test_weaker_evidence_is_flatter(sensor: SimulatedSensor) -> None:
+    emb = sensor.embed_text(LABELS)
+    cos_hi = np.mean([float(emb[0] @ sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=0.95,
+                                                     frame_id=f, object_id=2)) for f in range(50)])
+    cos_lo = np.mean([float(emb[0] @ sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=0.2,
+                                                     frame_id=f, object_id=2)) for f in range(50)])
+    assert cos_hi > 0.95 > cos_lo
