@@ -1,18 +1,35 @@
-# SCOUT on one host: `docker compose up` runs the router, the four services and one mission; outputs land in
-# ./out (mounted at /data/out). Each service can be moved to another host: point SCOUT_BUS__CONNECT at the router.
+# SCOUT on one host: `docker compose up --build` runs the router, the four services and one mission; the mission's
+# outputs and the graph's persisted state land in ./out (bind-mounted at /data/out, override with SCOUT_OUT).
+# Variants (docs/deployment.md has the exact commands):
+#   GPU for perception:  docker compose -f compose.yaml -f deploy/compose.gpu.yaml up --build
+#   paper's openvocab:   docker compose -f compose.yaml -f deploy/compose.openvocab.yaml [-f deploy/compose.gpu.yaml] up
+#   secured transport:   scripts/make_certs.sh out/certs && docker compose -f compose.yaml -f deploy/compose.secure.yaml up
+# Each service can be moved to another host: point SCOUT_BUS__CONNECT at the router (tcp/ROUTER_HOST:7447).
 name: scout
 
+x-bus-env: &bus-env
+  SCOUT_BUS__MODE: client           # clients only talk to the router: one place for routing, auth and access control
+  SCOUT_BUS__CONNECT: tcp/router:7447
+  SCOUT_BUS__ROBOT: ${SCOUT_ROBOT:-robot0}
+  SCOUT_BUS__SHARED_MEMORY: "false"  # containers do not share /dev/shm
+  SCOUT_BUS__OPEN_TIMEOUT_S: "60"    # keep retrying while the router container comes up
+  SCOUT_LOG_LEVEL: ${SCOUT_LOG_LEVEL:-INFO}
+
+# A service is healthy while its liveliness token scout/<robot>/alive/<service> is on the router.
+x-health: &health
+  interval: 10s
+  timeout: 8s
+  retries: 3
+  start_period: 180s                # first start loads models and meshes
+  start_interval: 2s
+
 x-service: &service
-  init: true                      # PID 1 forwards SIGTERM, so services close their Zenoh sessions and exit
+  init: true                        # PID 1 forwards SIGTERM, so services close their Zenoh sessions and exit
   restart: on-failure
-  depends_on: [router]
-  volumes:
-    - ./out:/data/out
-  environment: &bus-env
-    SCOUT_BUS__MODE: client
-    SCOUT_BUS__CONNECT: tcp/router:7447
-    SCOUT_BUS__ROBOT: ${SCOUT_ROBOT:-robot0}
-    SCOUT_LOG_LEVEL: INFO
+  depends_on:
+    router: {condition: service_started}
+
+x-data: &data ${SCOUT_OUT:-./out}:/data/out
 
 services:
   router:
@@ -20,7 +37,7 @@ services:
     init: true
     restart: unless-stopped
     command: ["--no-multicast-scouting", "--listen", "tcp/0.0.0.0:7447"]
-    ports: ["7447:7447"]
+    ports: ["7447:7447"]            # services on other hosts connect here
 
   sim:
     <<: *service
@@ -29,7 +46,9 @@ services:
     environment:
       <<: *bus-env
       SCOUT_SCENARIO: ${SCOUT_SCENARIO:-challenging}
+      SCOUT_SEED: ${SCOUT_SEED:-0}
       SCOUT_PUBLISH_SEGMENTATION: "false"
+    healthcheck: {<<: *health, test: ["CMD", "python", "deploy/healthcheck.py", "sim"]}
 
   perception:
     <<: *service
@@ -38,6 +57,8 @@ services:
     environment:
       <<: *bus-env
       SCOUT_BACKEND: ${SCOUT_PERCEPTION:-embedded}
+      SCOUT_SEED: ${SCOUT_SEED:-0}
+    healthcheck: {<<: *health, test: ["CMD", "python", "deploy/healthcheck.py", "perception"]}
 
   graph:
     <<: *service
@@ -46,16 +67,30 @@ services:
     environment:
       <<: *bus-env
       SCOUT_STATE_DIR: /data/out/graph-state
+    volumes: [*data]
+    healthcheck: {<<: *health, test: ["CMD", "python", "deploy/healthcheck.py", "graph"]}
 
   planner:
     <<: *service
     build: {context: ., dockerfile: docker/Dockerfile, args: {EXTRAS: planner}}
     command: ["python", "-m", "services.planner"]
+    environment:
+      <<: *bus-env
+    healthcheck: {<<: *health, test: ["CMD", "python", "deploy/healthcheck.py", "planner"]}
 
   mission:
     <<: *service
     build: {context: ., dockerfile: docker/Dockerfile, args: {EXTRAS: "sim,graph,eval"}}
-    restart: "no"
-    depends_on: [router, sim, perception, graph, planner]
+    restart: "no"                   # one mission, then the container exits with the mission's status
+    depends_on:
+      router: {condition: service_started}
+      sim: {condition: service_healthy}
+      perception: {condition: service_healthy}
+      graph: {condition: service_healthy}
+      planner: {condition: service_healthy}
+    environment:
+      <<: *bus-env
+    volumes: [*data]
     command: ["scout", "run", "--connect", "tcp/router:7447", "--scenario", "${SCOUT_SCENARIO:-challenging}",
-              "--method", "${SCOUT_METHOD:-scout}", "--out", "/data/out/compose-mission"]
+              "--method", "${SCOUT_METHOD:-scout}", "--perception", "${SCOUT_PERCEPTION:-embedded}",
+              "--seed", "${SCOUT_SEED:-0}", "--robot", "${SCOUT_ROBOT:-robot0}", "--out", "/data/out/compose-mission"]
