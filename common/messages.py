@@ -459,8 +459,13 @@ class Vocabulary(Message):
     model_id: str
     labels: list[str]
     embeddings: np.ndarray = array_field("float32", (None, None))
+    # The temperature tau of q(c) = softmax(tau cos(f_vis, e_c)) that fits this embedder (CLIP: its logit scale,
+    # 100); a property of the model, like the embeddings. 0 = unknown: the graph uses its configured tau.
+    logit_scale: float = 0.0
 
     def _check(self) -> None:
+        if self.logit_scale < 0:
+            raise DecodeError(f"logit_scale must be >= 0, got {self.logit_scale}")
         if not self.labels:
             raise DecodeError("vocabulary is empty")
         if len(set(self.labels)) != len(self.labels):

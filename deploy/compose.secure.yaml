@@ -58,8 +58,7 @@ services:
       SCOUT_BUS__TLS_CERT: /certs/launcher.pem
       SCOUT_BUS__TLS_KEY: /certs/launcher.key
     volumes: [*certs]
-    # Needs scout.stack.Stack to take its session settings from SCOUT_BUS__* when joining (--connect): until then the
-    # launcher connects without certificate and password and the router refuses it (docs/deployment.md, gaps).
+    # When joining (--connect) the launcher reads SCOUT_BUS__* like a service: these credentials apply.
     command: ["scout", "run", "--connect", "tls/router:7447", "--scenario", "${SCOUT_SCENARIO:-challenging}",
               "--method", "${SCOUT_METHOD:-scout}", "--perception", "${SCOUT_PERCEPTION:-embedded}",
               "--seed", "${SCOUT_SEED:-0}", "--robot", "${SCOUT_ROBOT:-robot0}", "--out", "/data/out/compose-mission"]

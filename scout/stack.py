@@ -17,12 +17,20 @@ from pathlib import Path
 
 from common import keys as K
 from common.bus import BusConfig, Node
+from common.config import load_config
 from common.log import kv
 from common.messages import MissionCommand, MissionStatus, SceneGraph
 from common.testing import free_port
 from scout.launcher import ServiceSpec, Supervisor
 
 log = logging.getLogger("scout.stack")
+
+
+@dataclass(kw_only=True)
+class LauncherConfig:
+    """The launcher's own bus settings when it joins running services (``SCOUT_BUS__*`` apply)."""
+
+    bus: BusConfig = field(default_factory=BusConfig)
 
 
 @dataclass(kw_only=True)
@@ -76,7 +84,6 @@ class Stack:
             "perception": {"SCOUT_BACKEND": o.perception, "SCOUT_VOCABULARY": ",".join(o.vocabulary),
                            "SCOUT_SEED": str(o.seed)},
             "graph": {"SCOUT_STATE_DIR": str((o.out_dir / "graph-state").resolve())},
-            "planner": {"SCOUT_SEED": str(o.seed)},
         }
         return [
             ServiceSpec(name=name, module=f"services.{name}",
@@ -88,7 +95,9 @@ class Stack:
         o = self.opts
         o.out_dir.mkdir(parents=True, exist_ok=True)
         if o.connect:
-            bus = BusConfig(mode="peer", connect=[o.connect], robot=o.robot, namespace=o.namespace)
+            # Joining a deployed system: credentials and certificates come from SCOUT_BUS__* like any service's.
+            bus = load_config(LauncherConfig, overrides={"bus": {"mode": "client", "connect": [o.connect],
+                                                                 "robot": o.robot, "namespace": o.namespace}}).bus
         else:
             endpoint = f"tcp/127.0.0.1:{o.port or free_port()}"
             bus = BusConfig(mode="router", listen=[endpoint], robot=o.robot, namespace=o.namespace)

@@ -185,9 +185,11 @@ class Vocab:
     model_id: str
     labels: list[str]
     embeddings: np.ndarray  # (|L|, D) float64
+    logit_scale: float = 0.0  # the embedder's own tau, 0 = unknown
 
     @classmethod
-    def create(cls, *, vocabulary_id: str, model_id: str, labels: list[str], embeddings: np.ndarray) -> Vocab:
+    def create(cls, *, vocabulary_id: str, model_id: str, labels: list[str], embeddings: np.ndarray,
+               logit_scale: float = 0.0) -> Vocab:
         """Build from raw embeddings (normalised here)."""
         E = np.array(embeddings, dtype=np.float64)
         if E.ndim != 2 or E.shape[0] != len(labels) or E.shape[1] == 0:
@@ -195,7 +197,8 @@ class Vocab:
         norms = np.linalg.norm(E, axis=1)
         if np.any(norms == 0):
             raise ValueError("a label embedding is zero")
-        return cls(vocabulary_id=vocabulary_id, model_id=model_id, labels=list(labels), embeddings=E / norms[:, None])
+        return cls(vocabulary_id=vocabulary_id, model_id=model_id, labels=list(labels), embeddings=E / norms[:, None],
+                   logit_scale=logit_scale)
 
     @property
     def dim(self) -> int:
@@ -292,6 +295,11 @@ class Psgg:
         self.integrated_frame_ids: set[int] = set()
 
     # -- vocabulary ---------------------------------------------------------------------------------------------
+    def tau_for(self, vocab: Vocab) -> float:
+        """The temperature tau of q(c): the embedder's logit scale when it publishes one (and tau_from_vocabulary
+        is on), else the configured tau."""
+        return vocab.logit_scale if self.p.tau_from_vocabulary and vocab.logit_scale > 0 else self.p.tau
+
     def set_vocabulary(self, vocab: Vocab) -> None:
         """Switch to ``vocab``. Beliefs keep the mass of labels present in both; labels new to the graph start at
         the mean of the kept probabilities (uniform when none are kept), then each belief is renormalised."""
@@ -351,7 +359,8 @@ class Psgg:
             node = self.nodes[node_id]
             # f_i^t = mean f_vis over D_i^t; posterior = prior * q normalised
             f_t = np.mean([np.asarray(o.f_vis, np.float64) for o in obs_list], axis=0)
-            node.log_belief = log_bayes_update(node.log_belief, log_in_frame_belief(f_t, vocab.embeddings, self.p.tau))
+            q_log = log_in_frame_belief(f_t, vocab.embeddings, self.tau_for(vocab))
+            node.log_belief = log_bayes_update(node.log_belief, q_log)
             node.views.append((frame_id, float(camera_xy[0]), float(camera_xy[1])))
             if len(node.views) > self.p.max_views_per_node:
                 del node.views[: len(node.views) - self.p.max_views_per_node]

@@ -58,7 +58,7 @@ class FrameCache:
 def vocab_from_message(msg: Vocabulary) -> Vocab:
     """Core vocabulary from the perception service's message."""
     return Vocab.create(vocabulary_id=msg.vocabulary_id, model_id=msg.model_id, labels=list(msg.labels),
-                        embeddings=msg.embeddings)
+                        embeddings=msg.embeddings, logit_scale=msg.logit_scale)
 
 
 class GraphService:

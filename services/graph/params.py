@@ -42,7 +42,8 @@ class PsggParams:
     max_views_per_node: int = 256  # view history H_i is bounded (oldest dropped)
 
     # belief: q = softmax(tau * cos(f, e_c)); p_t = p_{t-1} q / sum
-    tau: float = 100.0  # CLIP's logit scale; lower it (10-30) for embedding spaces with wider cosine spread
+    tau: float = 100.0  # CLIP's logit scale; used when the vocabulary carries none (or tau_from_vocabulary is off)
+    tau_from_vocabulary: bool = True  # use the perception embedder's published logit_scale
 
     # edges, on axis-aligned boxes (z up); see services/graph/edges.py
     on_min_xy_overlap: float = 0.5  # area(xy_a & xy_b) / area(xy_a)

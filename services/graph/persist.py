@@ -52,7 +52,7 @@ def dump_state(core: Psgg, *, version: int, stamp_s: float) -> bytes:
     if core.vocab is not None:
         v = core.vocab
         vocab = {"vocabulary_id": v.vocabulary_id, "model_id": v.model_id, "labels": list(v.labels),
-                 "embeddings": _arr(v.embeddings)}
+                 "embeddings": _arr(v.embeddings), "logit_scale": float(v.logit_scale)}
     nodes = [{
         "node_id": n.node_id, "points": _arr(n.points.astype(np.float32)), "voxel_m": float(n.voxel_m),
         "f_vis": _arr(np.asarray(n.f_vis, np.float64)), "f_text": _arr(np.asarray(n.f_text, np.float64)),
@@ -92,7 +92,8 @@ def load_state(data: bytes, params: PsggParams, *, source: str = "graph state") 
         if g["vocabulary"] is not None:
             v = g["vocabulary"]
             core.vocab = Vocab.create(vocabulary_id=v["vocabulary_id"], model_id=v["model_id"],
-                                      labels=list(v["labels"]), embeddings=_unarr(v["embeddings"], "vocabulary"))
+                                      labels=list(v["labels"]), embeddings=_unarr(v["embeddings"], "vocabulary"),
+                                      logit_scale=float(v.get("logit_scale", 0.0)))
         for rec in g["nodes"]:
             where = f"node {rec['node_id']}"
             node = ObjectNode(

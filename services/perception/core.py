@@ -245,7 +245,7 @@ class Perceiver:
     def vocabulary(self) -> Vocabulary:
         """The label set and its embeddings e_c (what the graph uses for q(c))."""
         return Vocabulary(vocabulary_id=self.vocabulary_id, model_id=self.embedder.model_id, labels=self.labels,
-                          embeddings=self.label_embeddings.astype(np.float32))
+                          embeddings=self.label_embeddings.astype(np.float32), logit_scale=float(self.params.tau))
 
     def process(self, frame: Frame) -> Observations:
         """All observations d_j^t of one valid frame (call ``validate_frame`` first); may be empty."""

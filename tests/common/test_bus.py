@@ -49,8 +49,9 @@ def test_size_limit_is_enforced_before_decoding(bus: LoopbackBus, client: Node) 
         pub = client.publisher(K.GOAL)
         assert _matched(pub)
         client.session.put(client.key(K.GOAL), b"\x00" * (K.KEYS[K.GOAL].max_bytes + 1))
-        pub.put(SAMPLES[K.GOAL])
-        assert wait_until(lambda: got, timeout_s=5.0)
+        assert wait_until(lambda: svc.counters[f"rejected.{K.GOAL}"] == 1, timeout_s=10.0)
+        # Goals use DROP congestion control: keep offering the valid one until the subscriber has it.
+        assert wait_until(lambda: pub.put(SAMPLES[K.GOAL]) or got, timeout_s=10.0, period_s=0.2)
         assert svc.counters[f"rejected.{K.GOAL}"] == 1
 
 
