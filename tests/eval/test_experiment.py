@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from common.messages import MissionStatus
-from scout.evaluation.experiment import Trial, aggregate, append_to_docs, run_experiment, write_results
+from scout.evaluation.experiment import aggregate, append_to_docs, run_experiment, write_results
 
 
 def status(step: int, h: float) -> MissionStatus:
