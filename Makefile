@@ -6,7 +6,9 @@ SCENARIO ?= challenging
 METHOD ?= scout
 PERCEPTION ?= embedded
 
-.PHONY: setup run test lint snapshot bench clean
+TRIALS ?= 0,1,2
+
+.PHONY: setup run mission smoke test lint snapshot bench clean
 
 setup: $(STAMP)
 
@@ -14,8 +16,20 @@ $(STAMP): pyproject.toml scripts/setup.sh scripts/system-packages.txt
 	scripts/setup.sh $(VENV)
 	@touch $@
 
+# The main job: the paper's experiment (Table I), both scenes x both methods x 3 trials.
 run: setup
-	$(BIN)/scout run --scenario $(SCENARIO) --method $(METHOD) --perception $(PERCEPTION)
+	$(BIN)/scout eval --perception $(PERCEPTION) --seeds $(TRIALS) --port 0 --out out/eval-$(PERCEPTION)
+
+# One mission, with progress in the terminal.
+mission: setup
+	$(BIN)/scout run --scenario $(SCENARIO) --method $(METHOD) --perception $(PERCEPTION) --port 0
+
+# A 4-observation mission with the simulated sensor: checks the whole loop in under a minute.
+smoke: setup
+	$(BIN)/scout run --scenario simple --perception simulated --max-observations 4 --port 0 --out out/smoke
+
+snapshot: setup
+	$(BIN)/scout sim snapshot --scenario $(SCENARIO) --out out/snapshot-$(SCENARIO)
 
 test: setup
 	$(BIN)/python -m pytest
@@ -24,7 +38,7 @@ lint: setup
 	$(BIN)/ruff check common services tests bench
 
 bench: setup
-	$(BIN)/python bench/transport.py
+	for b in transport sim perception graph planner; do $(BIN)/python bench/$$b.py || exit 1; done
 
 clean:
 	rm -rf $(VENV) out
