@@ -2,6 +2,12 @@
 640x480) and with 500 nodes in the graph, the TSDF step timed on its own, and the state write.
 
 Run: ``.venv/bin/python bench/graph.py [--frames 20]``. Prints figures, then one line of JSON.
+
+Quality replay: ``.venv/bin/python bench/graph.py --replay OUT_DIR [OUT_DIR ...]`` re-runs the PSGG core on the
+observations of recorded missions (``scout run ... --record --out OUT_DIR``: ``mission.mcap``, the graph service's
+``graph-state/`` for the vocabulary, ``ground_truth.json``) and scores the graph with the evaluator
+(``scout.evaluation.metrics``), so a rule change can be compared on identical observations. ``--set key=value``
+overrides a ``PsggParams`` field (repeatable).
 """
 
 from __future__ import annotations
@@ -131,10 +137,62 @@ def bench_tsdf(n_frames: int) -> dict[str, float]:
             "tsdf_voxel_m": tsdf.p.voxel_m}
 
 
+def replay_mission(out_dir: Path, params: PsggParams) -> dict[str, object]:
+    """Node/edge precision and recall of the core re-run on a recorded mission's observations."""
+    from common import keys as K
+    from common.messages import GroundTruth, GroundTruthObject, Observations, Relation, decode
+    from scout.evaluation.metrics import score_graph
+    from scout.recorder import read_recording
+    from services.graph.persist import load_state, read_state, state_path
+
+    data = read_state(state_path(out_dir / "graph-state"))
+    if data is None:
+        raise SystemExit(f"{out_dir}: no graph-state/graph_state.msgpack (the vocabulary comes from it)")
+    vocab = load_state(data, params, source=str(out_dir))[0].vocab
+    t = json.loads((out_dir / "ground_truth.json").read_text())
+    truth = GroundTruth(scenario=t["scenario"], relations=[Relation(**r) for r in t["relations"]], objects=[
+        GroundTruthObject(object_id=o["object_id"], label=o["label"], kind=o["kind"], box_min=np.array(o["box_min"]),
+                          box_max=np.array(o["box_max"]), yaw_rad=o["yaw_rad"]) for o in t["objects"]])
+    g = Psgg(params, vocab)
+    for rec in read_recording(out_dir / "mission.mcap", keys=[K.OBSERVATIONS]):
+        msg = decode(Observations, rec.payload)
+        cam = msg.T_world_cam[:3, 3]
+        g.integrate(msg.observations, frame_id=msg.frame_id, camera_xy=(float(cam[0]), float(cam[1])))
+    score = score_graph(g.to_message(version=0, frame_id=g.last_frame_id, stamp_s=0.0), truth)
+    out: dict[str, object] = {"mission": str(out_dir), "frames": g.frames_integrated, "nodes": len(g.nodes),
+                              "node_precision": round(score.nodes.precision, 3),
+                              "node_recall": round(score.nodes.recall, 3),
+                              "edge_precision": round(score.edges.precision, 3),
+                              "edge_recall": round(score.edges.recall, 3)}
+    for rel, pr in score.edges_by_relation.items():
+        out[f"{rel}_precision"], out[f"{rel}_recall"] = round(pr.precision, 3), round(pr.recall, 3)
+    return out
+
+
+def _parse_sets(items: list[str]) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        out[key] = {"true": True, "false": False}.get(value.lower())
+        if out[key] is None:
+            out[key] = int(value) if value.lstrip("-").isdigit() else float(value)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--replay", type=Path, nargs="+", help="recorded mission output folders to re-score")
+    ap.add_argument("--set", action="append", default=[], help="PsggParams override key=value (with --replay)")
     args = ap.parse_args()
+    if args.replay:
+        params = PsggParams(**_parse_sets(args.set))  # type: ignore[arg-type]
+        results = [replay_mission(d, params) for d in args.replay]
+        for r in results:
+            print(f"{r['mission']}: {r['frames']} frames, {r['nodes']} nodes, node P/R {r['node_precision']:.2f}/"
+                  f"{r['node_recall']:.2f}, edge P/R {r['edge_precision']:.2f}/{r['edge_recall']:.2f}")
+        print(json.dumps({"replay": results}))
+        return
     out: dict[str, float] = {}
     for tag, step_m in (("", 0.005), ("_1cm", 0.01)):
         r = {k.replace("paper_", f"paper{tag}_"): v for k, v in bench_paper(args.frames, step_m).items()}

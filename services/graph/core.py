@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -77,6 +78,15 @@ def overlap_from_keys(obs_keys: np.ndarray, obs_counts: np.ndarray, node_keys: n
         return 0.0
     pos = np.minimum(np.searchsorted(node_keys, obs_keys), len(node_keys) - 1)
     return float(obs_counts[node_keys[pos] == obs_keys].sum() / obs_counts.sum())
+
+
+def key_voxel_size(overlap_voxel_m: float, voxel_m: float, point_voxel_m: float = 0.01) -> float:
+    """Voxel edge for a node's S_sp cache: ``overlap_voxel_m`` while its points keep the base resolution
+    (``voxel_m <= point_voxel_m``); once thinned, the smallest multiple of ``voxel_m`` not below it, so the cache grid
+    is the thinning grid (a 2 cm-thinned node's centroids in 2.5 cm voxels would leave holes)."""
+    if voxel_m <= point_voxel_m * (1 + 1e-9):
+        return overlap_voxel_m
+    return voxel_m * math.ceil(overlap_voxel_m / voxel_m - 1e-9)
 
 
 def count_weighted_embedding(f_node: np.ndarray, n_node: int, f_new: np.ndarray, n_new: int = 1) -> np.ndarray:
@@ -147,14 +157,18 @@ def bounded_downsample(points: np.ndarray, voxel_m: float, max_points: int) -> t
     return out, voxel_m
 
 
-def greedy_one_to_one(scores: np.ndarray, threshold: float) -> dict[int, int]:
+def greedy_one_to_one(scores: np.ndarray, threshold: float, *, eligible: np.ndarray | None = None) -> dict[int, int]:
     """One-to-one assignment of observations (rows) to nodes (columns): repeatedly take the highest remaining
-    A(d, o) above ``threshold`` whose row and column are both free. So each observation merges into its best
-    available node, and no two observations of one frame merge into the same node."""
+    A(d, o) whose row and column are both free, among pairs with A above ``threshold`` (or marked in the boolean
+    ``eligible``, same shape, e.g. by the spatial override). So each observation merges into its best available
+    node, and no two observations of one frame merge into the same node."""
     out: dict[int, int] = {}
     if scores.size == 0:
         return out
-    rows, cols = np.nonzero(scores > threshold)
+    ok = scores > threshold
+    if eligible is not None:
+        ok |= eligible
+    rows, cols = np.nonzero(ok)
     order = np.argsort(-scores[rows, cols], kind="stable")
     used_cols: set[int] = set()
     for k in order:
@@ -164,6 +178,45 @@ def greedy_one_to_one(scores: np.ndarray, threshold: float) -> dict[int, int]:
         out[r] = c
         used_cols.add(c)
     return out
+
+
+def association_eligible(s_sp: np.ndarray, scores: np.ndarray, box_iou_do: np.ndarray, p: PsggParams
+                         ) -> np.ndarray:
+    """Which (d, o_i) pairs may associate: geometry gates (S_sp > association_min_overlap), then A(d, o_i) >
+    association_threshold, or d occupies o_i's space: S_sp >= association_overlap_override and box IoU
+    (``box_iou_do``, same shape) >= association_override_min_iou. A label that disagrees then enters the belief
+    update as evidence instead of vetoing the association."""
+    gate = s_sp > p.association_min_overlap
+    same_space = (s_sp >= p.association_overlap_override) & (box_iou_do >= p.association_override_min_iou)
+    return gate & ((scores > p.association_threshold) | same_space)
+
+
+def box_iou_matrix(d_min: np.ndarray, d_max: np.ndarray, o_min: np.ndarray, o_max: np.ndarray) -> np.ndarray:
+    """(J, I) box IoU of J boxes ``d`` against I boxes ``o`` (rows of (., 3) corners)."""
+    inter = np.prod(np.clip(np.minimum(d_max[:, None], o_max[None]) - np.maximum(d_min[:, None], o_min[None]), 0,
+                            None), axis=2)
+    union = np.prod(d_max - d_min, axis=1)[:, None] + np.prod(o_max - o_min, axis=1)[None] - inter
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(union > 0, inter / union, 0.0)
+
+
+def box_containment(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> float:
+    """vol(a & b) / min(vol(a), vol(b)) of two axis-aligned boxes: 1 when one lies inside the other."""
+    inter = float(np.prod(np.clip(np.minimum(max_a, max_b) - np.maximum(min_a, min_b), 0, None)))
+    small = min(float(np.prod(max_a - min_a)), float(np.prod(max_b - min_b)))
+    return inter / small if small > 0 else 0.0
+
+
+def _fragment(a: ObjectNode, b: ObjectNode) -> ObjectNode:
+    """The node with the smaller box (the candidate fragment of the other)."""
+    return a if float(np.prod(a.box_max - a.box_min)) <= float(np.prod(b.box_max - b.box_min)) else b
+
+
+def _thick(bmin: np.ndarray, bmax: np.ndarray, min_extent_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes grown about their centre to at least ``min_extent_m`` per axis: a flat observation (only the top of a
+    mug was seen) still has a volume for containment."""
+    grow = np.clip(min_extent_m - (bmax - bmin), 0.0, None) / 2.0
+    return bmin - grow, bmax + grow
 
 
 def box_iou(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> float:
@@ -222,6 +275,7 @@ class ObjectNode:
     box_min: np.ndarray = field(default_factory=lambda: np.zeros(3))
     box_max: np.ndarray = field(default_factory=lambda: np.zeros(3))
     keys: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # overlap voxels (cache)
+    key_voxel_m: float = 0.0  # edge of the ``keys`` voxels (``key_voxel_size``)
 
     @property
     def center(self) -> np.ndarray:
@@ -244,11 +298,14 @@ class ObjectNode:
         c = self.center
         return np.array([math.atan2(y - c[1], x - c[0]) for _, x, y in self.views], dtype=np.float64)
 
-    def refit(self, overlap_voxel_m: float) -> None:
-        """Refit the box and centre to the support points; refresh the S_sp voxel cache."""
+    def refit(self, overlap_voxel_m: float, *, point_voxel_m: float = 0.01) -> None:
+        """Refit the box and centre to the support points; refresh the S_sp voxel cache. The cache voxels are
+        never finer than the node's own downsampling (a large node thinned to 4 cm points would otherwise leave
+        most 2.5 cm voxels of its surface empty, and S_sp of a new view of it would collapse)."""
         pts = self.points.astype(np.float64)
         self.box_min, self.box_max = pts.min(axis=0), pts.max(axis=0)
-        self.keys = voxel_keys(pts, overlap_voxel_m)
+        self.key_voxel_m = key_voxel_size(overlap_voxel_m, self.voxel_m, point_voxel_m)
+        self.keys = voxel_keys(pts, self.key_voxel_m)
 
 
 @dataclass
@@ -342,7 +399,10 @@ class Psgg:
 
         # d's support points are voxel-downsampled once (as they will be stored): S_sp and fusion use these
         down = [voxel_downsample(o.points, self.p.point_voxel_m) for o in valid]
-        assignment = greedy_one_to_one(self.association_matrix(valid, points=down), self.p.association_threshold)
+        s_sp = self.spatial_matrix(valid, points=down)
+        scores = self.association_matrix(valid, points=down, s_sp=s_sp)
+        assignment = greedy_one_to_one(scores, 1.01, eligible=association_eligible(
+            s_sp, scores, self._box_iou_to_nodes(down), self.p))
         node_ids = list(self.nodes)
         frame_obs: dict[int, list[Observation]] = {}  # D_i^t
         for j, obs in enumerate(valid):
@@ -375,14 +435,16 @@ class Psgg:
         self.integrated_frame_ids.add(frame_id)
         return report
 
-    def association_matrix(self, observations: list[Observation], *, points: list[np.ndarray] | None = None
-                           ) -> np.ndarray:
+    def association_matrix(self, observations: list[Observation], *, points: list[np.ndarray] | None = None,
+                           s_sp: np.ndarray | None = None) -> np.ndarray:
         """A(d_j, o_i) for every observation (rows) and node (columns, in ``self.nodes`` order); ``points``
-        replaces each observation's support points (the downsampled ones ``integrate`` uses)."""
+        replaces each observation's support points (the downsampled ones ``integrate`` uses); ``s_sp`` is
+        ``spatial_matrix``'s result when the caller already has it."""
         nodes = list(self.nodes.values())
         A = np.zeros((len(observations), len(nodes)))
         if not observations or not nodes:
             return A
+        S_sp = self.spatial_matrix(observations, points=points) if s_sp is None else s_sp
         F_vis = np.stack([n.f_vis for n in nodes])
         F_text = np.stack([n.f_text for n in nodes])
         D_vis = np.stack([l2_normalize(o.f_vis) for o in observations])
@@ -391,18 +453,41 @@ class Psgg:
         # costs ~15 ms per call on a busy 2-core machine, far more than these small products.
         S_vis = np.einsum("jd,id->ji", D_vis, F_vis)
         S_text = np.einsum("jd,id->ji", D_text, F_text)
+        return self.p.lambda_sp * S_sp + self.p.lambda_vis * S_vis + self.p.lambda_text * S_text
+
+    def _box_iou_to_nodes(self, points: list[np.ndarray]) -> np.ndarray:
+        """Box IoU of each point set against every node (boxes thickened to point_voxel_m)."""
+        nodes = list(self.nodes.values())
+        if not points or not nodes:
+            return np.zeros((len(points), len(nodes)))
+        v = self.p.point_voxel_m
+        d_min, d_max = _thick(np.stack([np.min(q, axis=0) for q in points]).astype(np.float64),
+                              np.stack([np.max(q, axis=0) for q in points]).astype(np.float64), v)
+        o_min, o_max = _thick(np.stack([n.box_min for n in nodes]), np.stack([n.box_max for n in nodes]), v)
+        return box_iou_matrix(d_min, d_max, o_min, o_max)
+
+    def spatial_matrix(self, observations: list[Observation], *, points: list[np.ndarray] | None = None
+                       ) -> np.ndarray:
+        """S_sp(d_j, o_i): 0 unless the boxes (grown by box_margin_m) intersect, else the share of d's points in
+        voxels of o_i (at o_i's ``key_voxel_m``)."""
+        nodes = list(self.nodes.values())
+        S_sp = np.zeros((len(observations), len(nodes)))
+        if not observations or not nodes:
+            return S_sp
         bmin = np.stack([n.box_min for n in nodes]) - self.p.box_margin_m
         bmax = np.stack([n.box_max for n in nodes]) + self.p.box_margin_m
-        S_sp = np.zeros_like(A)
         for j, obs in enumerate(observations):
             pts = np.asarray(obs.points if points is None else points[j], np.float64)
             omin, omax = pts.min(axis=0) - self.p.box_margin_m, pts.max(axis=0) + self.p.box_margin_m
             hits = np.nonzero(np.all(omin <= bmax, axis=1) & np.all(bmin <= omax, axis=1))[0]
-            if len(hits):
-                keys, counts = np.unique(_raw_keys(pts, self.p.overlap_voxel_m), return_counts=True)
-                for i in hits:
-                    S_sp[j, i] = overlap_from_keys(keys, counts, nodes[i].keys)
-        return self.p.lambda_sp * S_sp + self.p.lambda_vis * S_vis + self.p.lambda_text * S_text
+            by_size: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+            for i in hits:
+                size = nodes[i].key_voxel_m or self.p.overlap_voxel_m
+                if size not in by_size:
+                    by_size[size] = np.unique(_raw_keys(pts, size), return_counts=True)
+                keys, counts = by_size[size]
+                S_sp[j, i] = overlap_from_keys(keys, counts, nodes[i].keys)
+        return S_sp
 
     def _new_node(self, obs: Observation, points: np.ndarray, vocab: Vocab, *, frame_id: int) -> ObjectNode:
         points, voxel_m = bounded_downsample(points, self.p.point_voxel_m, self.p.max_points_per_node)
@@ -416,7 +501,7 @@ class Psgg:
             log_belief=np.full(len(vocab.labels), -math.log(len(vocab.labels))),  # uniform prior p^0
         )
         node.first_frame_id = frame_id
-        node.refit(self.p.overlap_voxel_m)
+        node.refit(self.p.overlap_voxel_m, point_voxel_m=self.p.point_voxel_m)
         self.nodes[node.node_id] = node
         self.next_node_id += 1
         return node
@@ -428,19 +513,58 @@ class Psgg:
         node.f_vis = count_weighted_embedding(node.f_vis, node.n_detections, obs.f_vis)
         node.f_text = count_weighted_embedding(node.f_text, node.n_detections, obs.f_text)
         node.n_detections += 1
-        node.refit(self.p.overlap_voxel_m)
+        node.refit(self.p.overlap_voxel_m, point_voxel_m=self.p.point_voxel_m)
 
     # -- duplicate merge (beyond the paper) ---------------------------------------------------------------------
+    def point_overlap(self, a: ObjectNode, b: ObjectNode) -> float:
+        """max(share of a's points in b's voxels, share of b's points in a's voxels), at the coarser of the two
+        ``key_voxel_m`` (so a fragment lying on the surface of a whole scores high whichever holds more points)."""
+        size = max(a.key_voxel_m, b.key_voxel_m, self.p.overlap_voxel_m)
+        return max(spatial_overlap(a.points, voxel_keys(b.points, size), size),
+                   spatial_overlap(b.points, voxel_keys(a.points, size), size))
+
     def is_duplicate(self, a: ObjectNode, b: ObjectNode) -> bool:
-        """Geometry and embeddings say a and b are one object: box IoU >= merge_min_iou, cos(f_vis) >=
-        merge_min_vis_cos and cos(f_text) >= merge_min_text_cos."""
-        return (box_iou(a.box_min, a.box_max, b.box_min, b.box_max) >= self.p.merge_min_iou
-                and cosine(a.f_vis, b.f_vis) >= self.p.merge_min_vis_cos
-                and cosine(a.f_text, b.f_text) >= self.p.merge_min_text_cos)
+        """Geometry and embeddings say a and b are one object, by one of three routes:
+
+        1. boxes overlap (IoU >= merge_min_iou) and the embeddings agree (cos f_vis >= merge_min_vis_cos, cos
+           f_text >= merge_min_text_cos);
+        2. one box lies inside the other (containment >= merge_min_containment: a fragment of a large object, whose
+           IoU with the whole is small) and ``point_overlap`` >= merge_min_point_overlap (it lies on the whole's
+           surface; a thing standing on a shelf lies inside the shelf's box but not on its points) and the
+           embeddings agree;
+        3. boxes overlap (IoU >= merge_min_iou) and ``point_overlap`` >= merge_strong_point_overlap, whatever the
+           embeddings: two label hypotheses of one object (its beliefs then multiply, so the labels are evidence);
+        4. containment as in 2, ``point_overlap`` >= merge_fragment_point_overlap and the fragment's (the smaller
+           box's) belief entropy >= merge_fragment_min_entropy, whatever the embeddings: a poor partial view.
+        """
+        iou = box_iou(a.box_min, a.box_max, b.box_min, b.box_max)
+        contain = box_containment(*_thick(a.box_min, a.box_max, self.p.point_voxel_m),
+                                  *_thick(b.box_min, b.box_max, self.p.point_voxel_m))
+        agree = (cosine(a.f_vis, b.f_vis) >= self.p.merge_min_vis_cos
+                 and cosine(a.f_text, b.f_text) >= self.p.merge_min_text_cos)
+        return self._duplicate_rule(iou=iou, contain=contain, agree=agree, overlap=lambda: self.point_overlap(a, b),
+                                    fragment_entropy=lambda: _fragment(a, b).entropy)
+
+    def _duplicate_rule(self, *, iou: float, contain: float, agree: bool, overlap: Callable[[], float],
+                        fragment_entropy: Callable[[], float]) -> bool:
+        p = self.p
+        if iou >= p.merge_min_iou and agree:
+            return True
+        if iou < p.merge_min_iou and contain < p.merge_min_containment:
+            return False
+        ov = overlap()  # only now: the point test is the costly part
+        if iou >= p.merge_min_iou and ov >= p.merge_strong_point_overlap:
+            return True
+        if contain < p.merge_min_containment:
+            return False
+        if agree and ov >= p.merge_min_point_overlap:
+            return True
+        return ov >= p.merge_fragment_point_overlap and fragment_entropy() >= p.merge_fragment_min_entropy
 
     def merge_duplicates(self, touched: list[int]) -> list[tuple[int, int]]:
-        """Merge nodes touched this frame with any node they duplicate (``is_duplicate``, evaluated for all nodes
-        at once), until none is left; returns (kept id, removed id) pairs. The older (smaller) id is kept."""
+        """Merge nodes touched this frame with any node they duplicate (``is_duplicate``; the box tests run for all
+        nodes at once, the point test on the few candidates), until none is left; returns (kept id, removed id)
+        pairs. The older (smaller) id is kept."""
         merged: list[tuple[int, int]] = []
         queue = [i for i in touched if i in self.nodes]
         stacked = None
@@ -457,18 +581,29 @@ class Psgg:
             a = self.nodes[a_id]
             inter = np.prod(np.clip(np.minimum(bmax, a.box_max) - np.maximum(bmin, a.box_min), 0, None), axis=1)
             union = np.prod(bmax - bmin, axis=1) + float(np.prod(a.box_max - a.box_min)) - inter
+            # containment on boxes thickened to the point resolution (flat partial views have no volume)
+            tmin, tmax = _thick(bmin, bmax, self.p.point_voxel_m)
+            amin, amax = _thick(a.box_min, a.box_max, self.p.point_voxel_m)
+            t_inter = np.prod(np.clip(np.minimum(tmax, amax) - np.maximum(tmin, amin), 0, None), axis=1)
+            small = np.minimum(np.prod(tmax - tmin, axis=1), float(np.prod(amax - amin)))
             with np.errstate(divide="ignore", invalid="ignore"):
                 iou = np.where(union > 0, inter / union, 0.0)
+                contain = np.where(small > 0, t_inter / small, 0.0)
+            geo = (iou >= self.p.merge_min_iou) | (contain >= self.p.merge_min_containment)
             # aggregates are unit (or zero) vectors: dot products are the cosines
             cos_vis = np.einsum("id,d->i", fv, l2_normalize(a.f_vis))
             cos_text = np.einsum("id,d->i", ft, l2_normalize(a.f_text))
-            dup = ((iou >= self.p.merge_min_iou) & (cos_vis >= self.p.merge_min_vis_cos)
-                   & (cos_text >= self.p.merge_min_text_cos))
-            for k in np.nonzero(dup)[0]:
+            agree = (cos_vis >= self.p.merge_min_vis_cos) & (cos_text >= self.p.merge_min_text_cos)
+            for k in np.nonzero(geo)[0]:
                 b_id = ids[int(k)]
                 if b_id == a_id or b_id not in self.nodes:
                     continue
                 b = self.nodes[b_id]
+                if not self._duplicate_rule(iou=float(iou[int(k)]), contain=float(contain[int(k)]),
+                                            agree=bool(agree[int(k)]),
+                                            overlap=lambda a=a, b=b: self.point_overlap(a, b),
+                                            fragment_entropy=lambda a=a, b=b: _fragment(a, b).entropy):
+                    continue
                 keep, drop = (a, b) if a_id < b_id else (b, a)
                 self.merge_nodes(keep, drop)
                 merged.append((keep.node_id, drop.node_id))
@@ -491,7 +626,7 @@ class Psgg:
         seen = {f for f, _, _ in keep.views}
         keep.views = sorted(keep.views + [v for v in drop.views if v[0] not in seen])[-self.p.max_views_per_node:]
         keep.last_frame_id = max(keep.last_frame_id, drop.last_frame_id)
-        keep.refit(self.p.overlap_voxel_m)
+        keep.refit(self.p.overlap_voxel_m, point_voxel_m=self.p.point_voxel_m)
         del self.nodes[drop.node_id]
 
     # -- edges --------------------------------------------------------------------------------------------------

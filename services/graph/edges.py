@@ -6,9 +6,10 @@ For subject a and object b (thresholds are ``PsggParams`` fields):
 - ``on`` (a -> b, physical support), all of:
   area(xy_a & xy_b) / area(xy_a) >= on_min_xy_overlap; area(xy_b) >= area(xy_a) (the support is at least as wide);
   b's box reaches below a's bottom by on_min_below_m; and at least on_min_support_points of b's support points lie
-  in a's xy footprint grown by on_footprint_margin_m, within on_max_gap_m of a's bottom height (a supporting
-  surface of b at a's bottom: a board of a shelf, a box top, a tray floor). One support per subject: the
-  narrowest qualifying b.
+  in a's xy footprint grown by on_footprint_margin_m, at a height z with
+  bottom_a - on_max_gap_m - on_max_drop_m <= z <= bottom_a + on_max_gap_m (a supporting surface of b at a's
+  bottom: a board of a shelf, a box top, a tray floor; the extra drop is for a subject whose lower part is
+  occluded, so its seen bottom is too high). One support per subject: the narrowest qualifying b.
 - ``inside`` (a -> b, containment), when a is not on anything: vol(a & b) / vol(a) >= inside_min_ratio and
   vol(a) <= inside_max_volume_ratio vol(b). One container per subject: the smallest.
 - ``belong`` (a -> b, part of a whole), when a is neither on nor inside anything: vol(a) <= belong_max_volume_ratio
@@ -16,8 +17,11 @@ For subject a and object b (thresholds are ``PsggParams`` fields):
   above b's bottom by belong_margin_m (a handle, not a thing standing beside b). One whole per subject: the smallest.
 - ``next_to`` (undirected, one edge per pair with source < target in node order): box-to-box distance <=
   next_to_max_gap_m; no on/inside/belong edge between the two; their height intervals overlap (when
-  next_to_require_z_overlap); and no third object lies between them: the segment joining the two centres crosses
-  no other box, except boxes that support, contain or own either of the two and boxes that hold either centre.
+  next_to_require_z_overlap); on the same surface (when next_to_same_support: both on / inside the same node, or
+  both on / inside nothing, e.g. the floor, and bottoms within on_max_gap_m + on_max_drop_m of each other; two
+  objects on different boards of one shelf are not neighbours); and no third object lies between them: the
+  segment joining the two centres crosses no other box, except boxes that support, contain or own either of the
+  two and boxes that hold either centre.
 """
 
 from __future__ import annotations
@@ -60,8 +64,17 @@ def support_points(points_b: np.ndarray, a_min: np.ndarray, a_max: np.ndarray, p
     m = p.on_footprint_margin_m
     pts = points_b
     sel = ((pts[:, 0] >= a_min[0] - m) & (pts[:, 0] <= a_max[0] + m) & (pts[:, 1] >= a_min[1] - m)
-           & (pts[:, 1] <= a_max[1] + m) & (np.abs(pts[:, 2] - a_min[2]) <= p.on_max_gap_m))
+           & (pts[:, 1] <= a_max[1] + m) & (pts[:, 2] <= a_min[2] + p.on_max_gap_m)
+           & (pts[:, 2] >= a_min[2] - p.on_max_gap_m - p.on_max_drop_m))
     return int(np.count_nonzero(sel))
+
+
+def _same_surface(a: int, b: int, strong_target: dict[int, int], bmin: np.ndarray, p: PsggParams) -> bool:
+    """Both rest on (or in) the same node, or both on nothing (the floor), with bottoms at about the same height
+    (one shelf node holds two boards)."""
+    if strong_target.get(a) != strong_target.get(b):
+        return False
+    return abs(float(bmin[a, 2] - bmin[b, 2])) <= p.on_max_gap_m + p.on_max_drop_m
 
 
 def dirty_radius_m(p: PsggParams) -> float:
@@ -110,7 +123,7 @@ def compute_edges(bmin: np.ndarray, bmax: np.ndarray, points: list[np.ndarray], 
     on_geo = (not_self & (inter_xy / s_area[:, None] >= p.on_min_xy_overlap)
               & (area_xy[None, :] >= s_area[:, None])
               & (bmin[None, :, 2] < s_min[:, None, 2] - p.on_min_below_m)
-              & (bmax[None, :, 2] >= s_min[:, None, 2] - p.on_max_gap_m))
+              & (bmax[None, :, 2] >= s_min[:, None, 2] - p.on_max_gap_m - p.on_max_drop_m))
     for r, a in enumerate(subj):
         cands = [b for b in np.nonzero(on_geo[r])[0]
                  if support_points(points[b], bmin[a], bmax[a], p) >= p.on_min_support_points]
@@ -160,7 +173,8 @@ def compute_edges(bmin: np.ndarray, bmax: np.ndarray, points: list[np.ndarray], 
         near &= inter[:, :, 2] > 0
     for r, a in enumerate(subj):
         for b in np.nonzero(near[r])[0]:
-            if strong_target.get(int(a)) == b or strong_target.get(int(b)) == a:
+            stronger = strong_target.get(int(a)) == b or strong_target.get(int(b)) == a
+            if stronger or (p.next_to_same_support and not _same_surface(int(a), int(b), strong_target, bmin, p)):
                 near[r, b] = False
     rr, jj = np.nonzero(near)
     if len(rr):

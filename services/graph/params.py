@@ -35,6 +35,14 @@ class PsggParams:
     association_threshold: float = 0.65  # best A above this merges, else a new node
     overlap_voxel_m: float = 0.025  # S_sp: fraction of d's points whose voxel (this size) holds points of o
     box_margin_m: float = 0.02  # S_sp's 3D box intersection check grows both boxes by this much
+    # geometry gates the association: no overlap of support points (S_sp <= this) -> never the same object
+    association_min_overlap: float = 0.0
+    # S_sp at least this much: d occupies o_i's space, so it associates even when A <= threshold (a label that
+    # disagrees is evidence for the belief update, not a veto); 1.01 turns the override off
+    association_overlap_override: float = 0.5
+    # ... and their boxes (thickened to point_voxel_m) overlap at least this much (IoU): a thing standing on a shelf
+    # board shares voxels with the board, but its box is a sliver of the shelf's
+    association_override_min_iou: float = 0.25
 
     # fusion
     point_voxel_m: float = 0.01  # support points are kept voxel-downsampled at this size
@@ -49,20 +57,41 @@ class PsggParams:
     on_min_xy_overlap: float = 0.5  # area(xy_a & xy_b) / area(xy_a)
     on_max_gap_m: float = 0.03  # support points of b within this height of a's bottom
     on_min_below_m: float = 0.005  # b's box must reach this far below a's bottom
-    on_footprint_margin_m: float = 0.03  # support points are looked for in a's footprint grown by this
-    on_min_support_points: int = 5
+    on_footprint_margin_m: float = 0.08  # support points are looked for in a's footprint grown by this (a board
+    # is seen only in front of and beside what stands on it)
+    # a partly occluded subject's seen bottom lies above its true one (a stapler behind a mug shows its top only):
+    # support points may also lie up to this much further below a's seen bottom
+    on_max_drop_m: float = 0.06
+    on_min_support_points: int = 2  # a large support is stored coarsely (4-8 cm points): a board edge gives few
     inside_min_ratio: float = 0.85  # vol(a & b) / vol(a)
     inside_max_volume_ratio: float = 0.5  # vol(a) / vol(b)
     belong_margin_m: float = 0.03  # a part lies within b's box grown by this much
     belong_max_volume_ratio: float = 0.1  # vol(part) / vol(whole)
-    next_to_max_gap_m: float = 0.15  # box-to-box distance (the paper's proximity threshold)
+    # box-to-box distance (the paper's proximity threshold; it names no value and expects a larger one to recover
+    # the next_to pairs it missed; 0.30 m is also the simulator's ground-truth rule, docs/sim.md)
+    next_to_max_gap_m: float = 0.30
     next_to_require_z_overlap: bool = True  # side by side: the boxes' height intervals overlap
+    # same surface: both on (or inside) the same node, or both on nothing with bottoms within on_max_gap_m
+    next_to_same_support: bool = True
 
     # graph-level duplicate merge (beyond the paper)
     merge_enabled: bool = True
-    merge_min_iou: float = 0.15  # vol(a & b) / vol(a | b) of the boxes
-    merge_min_vis_cos: float = 0.8
+    merge_min_iou: float = 0.15  # vol(a & b) / vol(a | b) of the boxes, or:
+    merge_min_containment: float = 0.5  # vol(a & b) / min(vol(a), vol(b)) (a fragment lies inside the whole)
+    merge_min_point_overlap: float = 0.3  # and this share of the smaller node's points lies in the other's voxels
+    # and the embeddings agree ... (f_text says "same label"; f_vis cannot tell two instances of one class apart,
+    # geometry does, so it is only a loose check: two views of one shelf gave cos 0.73 in the simulated sensor)
+    merge_min_vis_cos: float = 0.6
     merge_min_text_cos: float = 0.9
+    merge_strong_point_overlap: float = 0.6  # ... unless IoU >= merge_min_iou and the points
+    # overlap this much (two label hypotheses of one object: the labels are evidence)
+    # a fragment (the smaller box) lying inside a node's box (containment) and on its points (point overlap at
+    # least this) merges whatever its embeddings, when its own belief names no label (entropy at least
+    # merge_fragment_min_entropy nats; the paper's convergence threshold is 0.7): a poor partial view (a mug's rim,
+    # a shelf's back board) whose weak evidence then multiplies into the node's belief. A thing standing on a
+    # shelf board reached 0.62 at the shelf's 4 cm point spacing in the simulated missions, fragments 0.87-1.0.
+    merge_fragment_point_overlap: float = 0.8
+    merge_fragment_min_entropy: float = 1.0
 
     # graph/query: score = w * belief(matching labels) + (1 - w) * cos(query embedding, node text embedding)
     query_belief_weight: float = 0.5
@@ -73,10 +102,15 @@ class PsggParams:
         if not math.isclose(total, 1.0, abs_tol=1e-6):
             raise ValueError(f"lambda_sp + lambda_vis + lambda_text must be 1 (the paper's constraint), got {total}")
         _check_positive(self, ("overlap_voxel_m", "point_voxel_m", "tau", "on_max_gap_m"))
-        _check_positive(self, ("box_margin_m", "on_min_below_m", "on_footprint_margin_m", "belong_margin_m",
-                               "next_to_max_gap_m"), strict=False)
+        _check_positive(self, ("box_margin_m", "on_min_below_m", "on_max_drop_m", "on_footprint_margin_m",
+                               "belong_margin_m", "next_to_max_gap_m"), strict=False)
         _check_range(self, ("on_min_xy_overlap", "inside_min_ratio", "inside_max_volume_ratio",
-                            "belong_max_volume_ratio", "merge_min_iou", "query_belief_weight"), 0.0, 1.0)
+                            "belong_max_volume_ratio", "merge_min_iou", "query_belief_weight", "merge_min_containment",
+                            "merge_min_point_overlap", "association_min_overlap",
+                            "association_override_min_iou"), 0.0, 1.0)
+        _check_range(self, ("association_overlap_override", "merge_strong_point_overlap",
+                            "merge_fragment_point_overlap"), 0.0, 1.01)
+        _check_positive(self, ("merge_fragment_min_entropy",), strict=False)
         _check_range(self, ("association_threshold", "merge_min_vis_cos", "merge_min_text_cos"), -1.0, 1.0)
         for name in ("max_points_per_node", "max_views_per_node", "on_min_support_points"):
             if getattr(self, name) < 1:

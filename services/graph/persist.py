@@ -105,7 +105,7 @@ def load_state(data: bytes, params: PsggParams, *, source: str = "graph state") 
             )
             if len(node.points) == 0:
                 raise StateFormatError(f"{source}: {where} has no support points")
-            node.refit(params.overlap_voxel_m)
+            node.refit(params.overlap_voxel_m, point_voxel_m=params.point_voxel_m)
             core.nodes[node.node_id] = node
         core.next_node_id = int(g["next_node_id"])
         core.frames_integrated = int(g["frames_integrated"])

@@ -110,12 +110,14 @@ def shelf(x0: float, x1: float, dy: float = 0.0) -> np.ndarray:
 def test_two_partial_views_of_a_shelf_end_as_one_node() -> None:
     labels = ["shelf", "mug"]
     vocab = Vocab.create(vocabulary_id="v", model_id="t", labels=labels, embeddings=np.eye(2))
-    p = PsggParams(tau=2.0)
+    # With the defaults the association itself now succeeds (A = 0.74: S_sp is measured on the thinned shelf's own
+    # 4 cm grid); a stricter threshold stands for a view that overlaps less, where only the merge can help.
+    p = PsggParams(tau=2.0, association_threshold=0.8)
     left = observation(shelf(0.0, 0.8), unit([1.0, 0.1]), unit([1, 0]), label="shelf")
     # the right half, seen from elsewhere with a 4 cm pose error and a different appearance
     right = observation(shelf(0.5, 1.3, dy=0.04), unit([0.85, 0.53]), unit([1, 0]), label="shelf")
 
-    no_merge = Psgg(PsggParams(tau=2.0, merge_enabled=False), vocab)
+    no_merge = Psgg(PsggParams(tau=2.0, association_threshold=0.8, merge_enabled=False), vocab)
     no_merge.integrate([left], frame_id=1, camera_xy=(0.4, -1.5))
     assert no_merge.association_matrix([right])[0, 0] < p.association_threshold  # the paper's failure
     no_merge.integrate([right], frame_id=2, camera_xy=(1.0, -1.5))
@@ -199,3 +201,120 @@ def test_incremental_edges_equal_a_full_recompute() -> None:
         assert sorted(g.edges) == incremental
     rels = [e[2] for e in g.edges]
     assert rels.count("on") == 12 and rels.count("next_to") == 10  # 5 neighbour pairs per board
+
+
+# -- association and merge rules that real missions needed (each fails with the rule switched off) -------------
+
+
+def test_label_disagreement_at_the_same_place_is_evidence_not_a_veto() -> None:
+    pts = box_surface((0.2, 0.1, 0.4), (0.32, 0.18, 0.5))
+    as_mug = observation(pts, unit([1, 0]), unit([1, 0]), label="mug")
+    as_clock = observation(pts, unit([0, 1]), unit([0, 1]), label="clock")  # a confused second view
+    # A = 0.4 * 1 + 0.3 * 0 + 0.3 * 0 = 0.4 < 0.65: by A alone a second node
+    vetoed = Psgg(PsggParams(tau=2.0, association_overlap_override=1.01, merge_enabled=False), vocab2())
+    vetoed.integrate([as_mug], frame_id=1, camera_xy=(0, -1))
+    assert vetoed.association_matrix([as_clock])[0, 0] == pytest.approx(0.4)
+    vetoed.integrate([as_clock], frame_id=2, camera_xy=(0, -1))
+    assert len(vetoed.nodes) == 2
+    # S_sp = 1 and box IoU = 1: the same space, so one node; q1 ∝ (e^2, 1), q2 ∝ (1, e^2) -> posterior (1/2, 1/2)
+    g = Psgg(PsggParams(tau=2.0), vocab2())
+    g.integrate([as_mug], frame_id=1, camera_xy=(0, -1))
+    g.integrate([as_clock], frame_id=2, camera_xy=(0, -1))
+    (node,) = g.nodes.values()
+    assert node.n_detections == 2
+    np.testing.assert_allclose(node.belief, [0.5, 0.5], atol=1e-9)
+
+
+def test_geometry_gates_the_association() -> None:
+    # embeddings weighted so that identical ones alone pass: A = 0.2 * 0 + 0.4 * 1 + 0.4 * 1 = 0.8 > 0.65
+    g = Psgg(PsggParams(lambda_sp=0.2, lambda_vis=0.4, lambda_text=0.4), vocab2())
+    a = observation(box_surface((0, 0, 0), (0.1, 0.1, 0.1)), unit([1, 0]), unit([1, 0]))
+    b = observation(box_surface((1, 0, 0), (1.1, 0.1, 0.1)), unit([1, 0]), unit([1, 0]))  # a second mug, 0.9 m off
+    g.integrate([a], frame_id=1, camera_xy=(0, -1))
+    assert g.association_matrix([b])[0, 0] == pytest.approx(0.8)
+    g.integrate([b], frame_id=2, camera_xy=(0, -1))
+    assert len(g.nodes) == 2  # S_sp = 0: never the same object, whatever the embeddings say
+
+
+def test_a_thing_on_a_board_is_not_absorbed_by_the_shelf() -> None:
+    labels = ["shelf", "mug"]
+    vocab = Vocab.create(vocabulary_id="v", model_id="t", labels=labels, embeddings=np.eye(2))
+    g = Psgg(PsggParams(tau=2.0), vocab)
+    g.integrate([observation(shelf(0.0, 1.3), unit([1, 0]), unit([1, 0]))], frame_id=1, camera_xy=(0.6, -1.5))
+    # a flat thing (2 cm high) lying on the lower board: all its points share 2.5 cm voxels with the board
+    flat = observation(box_surface((0.2, 0.1, 0.40), (0.3, 0.2, 0.42), step_m=0.01), unit([0, 1]), unit([0, 1]))
+    assert g.spatial_matrix([flat])[0, 0] >= g.p.association_overlap_override  # S_sp alone says "same space" ...
+    g.integrate([flat], frame_id=2, camera_xy=(0.6, -1.5))
+    assert len(g.nodes) == 2  # ... but its box is a sliver of the shelf's (IoU < association_override_min_iou)
+    g2 = Psgg(PsggParams(tau=2.0, association_override_min_iou=0.0), vocab)
+    g2.integrate([observation(shelf(0.0, 1.3), unit([1, 0]), unit([1, 0]))], frame_id=1, camera_xy=(0.6, -1.5))
+    g2.integrate([flat], frame_id=2, camera_xy=(0.6, -1.5))
+    assert len(g2.nodes) == 1  # without the box test it would be
+
+
+def test_a_coarsely_stored_node_keeps_its_spatial_overlap() -> None:
+    # a 1 m x 1 m plane at 1 cm: 10201 points, thinned to <= 200 (voxel 1 cm -> 8 cm: 13 x 13 = 169 points)
+    plane = box_surface((0, 0, 0), (1, 1, 0), faces=("z+",), step_m=0.01)
+    g = Psgg(PsggParams(max_points_per_node=200), vocab2())
+    g.integrate([observation(plane, unit([1, 0]), unit([1, 0]))], frame_id=1, camera_xy=(0.5, -1))
+    (node,) = g.nodes.values()
+    assert node.voxel_m == pytest.approx(0.08) and len(node.points) == 169 and node.key_voxel_m == pytest.approx(0.08)
+    again = observation(plane + np.array([0.005, 0.005, 0.0]), unit([1, 0]), unit([1, 0]))
+    # every point of the new view lies in an 8 cm voxel of the node; with 2.5 cm voxels only ~169/1600 would
+    assert g.spatial_matrix([again])[0, 0] == pytest.approx(1.0)
+
+
+def test_a_fragment_inside_the_whole_merges() -> None:
+    labels = ["shelf", "mug"]
+    vocab = Vocab.create(vocabulary_id="v", model_id="t", labels=labels, embeddings=np.eye(2))
+    whole = observation(shelf(0.0, 1.3), unit([1.0, 0.1]), unit([1, 0]), label="shelf")
+    # the bottom right corner (x 1.1-1.3, z 0-0.4), seen from the side with another appearance (cos f_vis 0.68)
+    corner = np.concatenate([box_surface((1.1, 0.0, 0.0), (1.3, 0.4, 0.4), faces=("x+", "y+"), step_m=0.02),
+                             box_surface((1.1, 0.0, 0.39), (1.3, 0.4, 0.4), faces=("z+",), step_m=0.02)])
+    frag = observation(corner, unit([0.6, 0.8]), unit([1, 0]), label="shelf")
+    # association refused (a stricter threshold stands for a view whose A falls short)
+    for min_point_overlap, n_nodes in ((1.0, 2), (0.3, 1)):  # 1.0: the containment route off
+        g = Psgg(PsggParams(tau=2.0, association_threshold=0.8, merge_min_point_overlap=min_point_overlap), vocab)
+        g.integrate([whole], frame_id=1, camera_xy=(0.6, -1.5))
+        report = g.integrate([frag], frame_id=2, camera_xy=(1.8, 0.2))
+        assert report.created == [1]
+        # IoU = (0.2 * 0.4 * 0.4) / (1.3 * 0.4 * 0.9) = 0.068 < merge_min_iou: the old rule never merged it
+        assert len(g.nodes) == n_nodes
+    assert report.merged == [(0, 1)]
+    (node,) = g.nodes.values()
+    np.testing.assert_allclose(node.box_max, [1.3, 0.4, 0.9], atol=0.011)
+
+
+def test_two_label_hypotheses_of_one_object_in_one_frame_merge() -> None:
+    pts = box_surface((0.2, 0.1, 0.4), (0.32, 0.18, 0.5))
+    dets = [observation(pts, unit([1, 0.2]), unit([1, 0]), label="mug"),
+            observation(pts + 0.002, unit([0.2, 1]), unit([0, 1]), label="clock")]  # one object, two detections
+    for strong, n_nodes in ((1.01, 2), (0.6, 1)):
+        g = Psgg(PsggParams(tau=2.0, merge_strong_point_overlap=strong), vocab2())
+        g.integrate(dets, frame_id=1, camera_xy=(0, -1))
+        assert len(g.nodes) == n_nodes
+    (node,) = g.nodes.values()
+    q1 = in_frame_belief(dets[0].f_vis, g.vocab.embeddings, 2.0)
+    q2 = in_frame_belief(dets[1].f_vis, g.vocab.embeddings, 2.0)
+    np.testing.assert_allclose(node.belief, q1 * q2 / np.sum(q1 * q2), atol=1e-9)  # = (1/2, 1/2) by symmetry
+
+
+def test_an_uncertain_fragment_on_a_node_merges_a_confident_one_does_not() -> None:
+    labels = ["shelf", "mug", "clock"]
+    vocab = Vocab.create(vocabulary_id="v", model_id="t", labels=labels, embeddings=np.eye(3))
+    # the shelf's back board, seen once and poorly: flat evidence that leans to "clock"
+    back = box_surface((0.0, 0.38, 0.4), (1.3, 0.4, 0.6), faces=("y-",), step_m=0.02)
+    whole = np.concatenate([shelf(0.0, 1.3), back])
+    poor = observation(back, unit([0.05, 0.0, 0.1]) + unit([1, 1, 1]), unit([0, 0, 1]), label="clock")
+    good = observation(back, unit([0, 0, 1]), unit([0, 0, 1]), label="clock")
+    for obs, tau, n_nodes in ((poor, 2.0, 1), (good, 10.0, 2)):
+        g = Psgg(PsggParams(tau=tau), vocab)
+        g.integrate([observation(whole, unit([1, 0, 0]), unit([1, 0, 0]))], frame_id=1, camera_xy=(0.6, -1.5))
+        g.integrate([obs], frame_id=2, camera_xy=(0.6, -1.0))
+        frag = g.nodes.get(1)
+        # poor: q = softmax(2 cos) is nearly flat, H ~ ln 3 = 1.10 >= 1.0; good: q ∝ (1, 1, e^10), H ~ 0.001
+        assert len(g.nodes) == n_nodes, frag.entropy if frag is not None else None
+    g = Psgg(PsggParams(tau=2.0, merge_fragment_min_entropy=2.0), vocab)  # the route off (H <= ln 3 < 2)
+    g.integrate([observation(whole, unit([1, 0, 0]), unit([1, 0, 0]))], frame_id=1, camera_xy=(0.6, -1.5))
+    g.integrate([poor], frame_id=2, camera_xy=(0.6, -1.0))
+    assert len(g.nodes) == 2

@@ -78,7 +78,48 @@ def test_next_to_needs_no_third_object_between() -> None:
     wide = {"next_to_max_gap_m": 0.5}  # a-c is close enough; only b in between prevents the edge
     assert run([a, b, c], **wide) == {(0, 1, "next_to"), (1, 2, "next_to")}
     assert run([a, c], **wide) == {(0, 1, "next_to")}
-    assert run([a, c]) == set()  # 0.2 m apart > 0.15 m default
+    assert run([a, c], next_to_max_gap_m=0.15) == set()  # 0.2 m apart > 0.15 m
+    assert run([a, c]) == {(0, 1, "next_to")}  # within the 0.30 m default
+
+
+def test_next_to_needs_the_same_surface() -> None:
+    a = ((0.20, 0.1, 0.40), (0.30, 0.2, 0.50))  # on the lower board
+    b = ((0.40, 0.1, 0.80), (0.50, 0.2, 0.95))  # on the upper board: box gap sqrt(0.1^2 + 0.3^2) = 0.316 m
+    pts = [shelf_points(), box_surface(*a), box_surface(*b)]
+    wide = {"next_to_max_gap_m": 0.5, "next_to_require_z_overlap": False}
+    # both on the one shelf node, but bottoms 0.4 m apart (two boards): no edge; without the rule: next_to
+    edges = run([SHELF, a, b], pts, **wide)
+    assert {(1, 0, "on"), (2, 0, "on")} <= edges and (1, 2, "next_to") not in edges
+    assert (1, 2, "next_to") in run([SHELF, a, b], pts, next_to_same_support=False, **wide)
+    # two things on the floor (no support node), bottoms level: neighbours; one of them raised 20 cm: not
+    f1, f2 = ((2.0, 0.0, 0.0), (2.1, 0.1, 0.1)), ((2.2, 0.0, 0.0), (2.3, 0.1, 0.1))
+    assert run([f1, f2]) == {(0, 1, "next_to")}
+    f3 = ((2.2, 0.0, 0.2), (2.3, 0.1, 0.3))
+    assert run([f1, f3], next_to_require_z_overlap=False) == set()
+    assert run([f1, f3], next_to_require_z_overlap=False, next_to_same_support=False) == {(0, 1, "next_to")}
+    # one on the shelf, one on the floor beside it, level with each other in height: different supports
+    floor = ((1.35, 0.1, 0.0), (1.45, 0.2, 0.5))
+    low = ((1.2, 0.1, 0.40), (1.28, 0.2, 0.48))
+    edges = run([SHELF, low, floor], [shelf_points(), box_surface(*low), box_surface(*floor)])
+    assert (1, 0, "on") in edges and (1, 2, "next_to") not in edges
+
+
+def test_on_finds_a_board_seen_only_in_front_of_the_object() -> None:
+    # the board's top is seen only up to 6 cm in front of the mug (the mug hides the rest): the support points lie
+    # outside a 3 cm grown footprint but inside the 8 cm default
+    mug = ((0.2, 0.15, 0.40), (0.3, 0.25, 0.50))
+    board = box_surface((0.0, 0.0, 0.40), (1.3, 0.09, 0.40), faces=("z+",))  # y <= 0.09: 6 cm before the mug
+    pts = [np.concatenate([board, box_surface((0, 0, 0), (1.3, 0.4, 0.9), faces=("x-", "x+"))]), box_surface(*mug)]
+    assert (1, 0, "on") in run([SHELF, mug], pts)
+    assert (1, 0, "on") not in run([SHELF, mug], pts, on_footprint_margin_m=0.03)
+
+
+def test_on_for_a_partly_hidden_subject() -> None:
+    # a stapler behind a mug shows only its top 1 cm: its seen bottom is 5 cm above the board it stands on
+    top_only = ((0.2, 0.1, 0.45), (0.36, 0.13, 0.46))
+    pts = [shelf_points(), box_surface(*top_only)]
+    assert (1, 0, "on") in run([SHELF, top_only], pts)  # 5 cm <= on_max_gap_m 3 cm + on_max_drop_m 6 cm
+    assert (1, 0, "on") not in run([SHELF, top_only], pts, on_max_drop_m=0.0)
 
 
 def test_next_to_ignores_the_shared_support_and_needs_height_overlap() -> None:
@@ -89,8 +130,10 @@ def test_next_to_ignores_the_shared_support_and_needs_height_overlap() -> None:
     edges = run([SHELF, a, b, high], pts)
     assert (1, 2, "next_to") in edges  # the shelf's box holds both centres: not "between"
     assert (2, 3, "next_to") not in edges and (1, 3, "next_to") not in edges
-    edges_any_height = run([SHELF, a, b, high], pts, next_to_require_z_overlap=False)
+    edges_any_height = run([SHELF, a, b, high], pts, next_to_require_z_overlap=False, next_to_same_support=False)
     assert (2, 3, "next_to") in edges_any_height
+    # the surface rule alone also separates them (b stands on the board, high floats in the shelf's box)
+    assert (2, 3, "next_to") not in run([SHELF, a, b, high], pts, next_to_require_z_overlap=False)
 
 
 def test_geometry_helpers() -> None:
