@@ -80,10 +80,12 @@ class Stack:
         segmentation = o.publish_segmentation or o.perception == "simulated"
         per_service = {
             "sim": {"SCOUT_SCENARIO": str(o.scenario_path), "SCOUT_SEED": str(o.seed),
-                    "SCOUT_PUBLISH_SEGMENTATION": "true" if segmentation else "false"},
+                    "SCOUT_PUBLISH_SEGMENTATION": "true" if segmentation else "false",
+                    "SCOUT_STATE_DIR": str((o.out_dir / "sim-state").resolve())},
             "perception": {"SCOUT_BACKEND": o.perception, "SCOUT_VOCABULARY": ",".join(o.vocabulary),
                            "SCOUT_SEED": str(o.seed)},
             "graph": {"SCOUT_STATE_DIR": str((o.out_dir / "graph-state").resolve())},
+            "planner": {"SCOUT_STATE_DIR": str((o.out_dir / "planner-state").resolve())},
         }
         return [
             ServiceSpec(name=name, module=f"services.{name}",

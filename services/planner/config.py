@@ -27,6 +27,7 @@ class PlannerConfig:
     method: str = "scout"  # method of an autostarted mission
     max_observations: int = 50  # the paper's cap; a start command carries its own
     mission_id: str = "auto"  # id of an autostarted mission
+    state_dir: str = ""  # where the running mission is persisted, so that a restarted planner resumes it
 
     # -- UGT: candidate generation (paper: Viewpoint Generation) ----------------------------------------------------
     top_k: int = 5  # V_sem is built for the top-k most uncertain nodes

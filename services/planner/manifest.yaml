@@ -29,3 +29,4 @@ env:
   SCOUT_W_CERT / SCOUT_W_COV: score weights (must sum to 1)
   SCOUT_ADAPTIVE: beyond-the-paper stall handling (true/false)
   SCOUT_GOAL_TIMEOUT_S / SCOUT_GRAPH_TIMEOUT_S: waits before the logged fallbacks
+  SCOUT_STATE_DIR: folder where the running mission is persisted (mission_state.json); a restarted planner resumes it

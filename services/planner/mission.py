@@ -86,6 +86,7 @@ class Mission:
         self.sweep = np.zeros((0, 3))
         self.sweep_spacing_m = 0.0
         self._sweep_index = 0
+        self.resumed = False  # True after restore(): a restarted planner took the mission over
         self._build_map(occupancy)
 
     # -- map ------------------------------------------------------------------------------------------------------
@@ -118,7 +119,9 @@ class Mission:
         """The sim came back: take its robot description and map; the robot is back at its start pose."""
         if robot is not None:
             self.robot = robot
-            self.pose = (robot.start_pose.x_m, robot.start_pose.y_m, robot.start_pose.yaw_rad)
+            if self._last_achieved is None and not self.resumed:
+                self.pose = (robot.start_pose.x_m, robot.start_pose.y_m, robot.start_pose.yaw_rad)
+            # else: a sim with a state_dir resumes at its last pose; the next goal result reports the true pose
         changed = occupancy is not None and (
             occupancy.grid.shape != self.occupancy.grid.shape
             or occupancy.resolution_m != self.occupancy.resolution_m
@@ -129,9 +132,69 @@ class Mission:
             self._build_map(occupancy)
             if covered.shape == self.coverage.covered.shape:
                 self.coverage.covered[:] = covered
-            self.event("sim restarted with a different map: planning grid rebuilt")
+            self.event("sim back after an outage with a different map: planning grid rebuilt")
         else:
-            self.event("sim restarted: robot back at its start pose")
+            self.event("sim back after an outage (restart or freeze): map unchanged, re-read map and robot")
+
+    # -- persistence (what a restarted planner needs to resume the same mission) ---------------------------------
+    def snapshot(self) -> dict[str, object]:
+        """The mission's resumable state as JSON-ready data: id, method, cap, step, pose, path length, covered
+        cells C_t (flat indices into the planning grid), the planner memory (history) and the goal counter."""
+        mem = self.memory
+        return {
+            "format": "scout-mission", "version": 1,
+            "mission_id": self.mission_id, "method": self.method, "max_steps": self.max_steps, "step": self.step,
+            "pose": list(self.pose), "path_length_m": self.path_length_m, "done": self.done,
+            "grid_shape": list(self.coverage.covered.shape),
+            "covered": np.flatnonzero(self.coverage.covered).tolist(),
+            "failed_bearings": {str(k): v for k, v in mem.failed_bearings.items()},
+            "stubborn": sorted(mem.stubborn), "given_up": sorted(mem.given_up),
+            "unreachable_xy": [list(p) for p in mem.unreachable_xy],
+            "fail_count": {str(k): v for k, v in self.fail_count.items()},
+            "consecutive_failures": self.consecutive_failures, "sweep_index": self._sweep_index,
+            "next_goal_id": self._next_goal_id,
+        }
+
+    def restore(self, state: dict[str, object]) -> None:
+        """Resume from ``snapshot()`` taken by an earlier planner process on the same map. Raises ValueError when
+        the state belongs to another mission or map, or is malformed."""
+        try:
+            if state.get("format") != "scout-mission" or state.get("version") != 1:
+                raise ValueError(f"unknown format {state.get('format')!r} version {state.get('version')!r}")
+            if state["mission_id"] != self.mission_id or state["method"] != self.method:
+                raise ValueError(f"state is for mission {state['mission_id']!r} ({state['method']})")
+            shape = tuple(int(v) for v in state["grid_shape"])  # type: ignore[attr-defined]
+            if shape != self.coverage.covered.shape:
+                raise ValueError(f"planning grid {shape} differs from the map's {self.coverage.covered.shape}")
+            covered = np.asarray(state["covered"], dtype=np.int64)
+            if covered.size and (covered.min() < 0 or covered.max() >= self.coverage.covered.size):
+                raise ValueError("covered cell index out of range")
+            pose = tuple(float(v) for v in state["pose"])  # type: ignore[attr-defined]
+            if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
+                raise ValueError(f"bad pose {pose}")
+            step, goal_id = int(state["step"]), int(state["next_goal_id"])  # type: ignore[call-overload]
+            memory = PlannerMemory(
+                failed_bearings={int(k): [float(b) for b in v]
+                                 for k, v in state["failed_bearings"].items()},  # type: ignore[attr-defined]
+                stubborn={int(v) for v in state["stubborn"]},  # type: ignore[attr-defined]
+                given_up={int(v) for v in state["given_up"]},  # type: ignore[attr-defined]
+                unreachable_xy=[(float(p[0]), float(p[1])) for p in state["unreachable_xy"]],  # type: ignore[attr-defined]
+            )
+            fail_count = {int(k): int(v) for k, v in state["fail_count"].items()}  # type: ignore[attr-defined]
+            consecutive = int(state["consecutive_failures"])  # type: ignore[call-overload]
+            sweep_index = int(state["sweep_index"])  # type: ignore[call-overload]
+            path_length_m = float(state["path_length_m"])  # type: ignore[arg-type]
+        except (KeyError, TypeError, AttributeError, IndexError) as exc:
+            raise ValueError(f"malformed mission state: {exc!r}") from exc
+        if not 0 <= step <= self.max_steps:
+            raise ValueError(f"step {step} outside [0, {self.max_steps}]")
+        self.coverage.covered.reshape(-1)[covered] = True
+        self.pose = pose  # type: ignore[assignment]
+        self.step, self.path_length_m = step, path_length_m
+        self.memory, self.fail_count, self.consecutive_failures = memory, fail_count, consecutive
+        self._sweep_index = sweep_index
+        self._next_goal_id = max(self._next_goal_id, goal_id)
+        self.resumed = True
 
     # -- helpers --------------------------------------------------------------------------------------------------
     def event(self, text: str) -> None:
@@ -317,7 +380,11 @@ class MissionIO(Protocol):
 def run_mission(mission: Mission, io: MissionIO) -> MissionStatus:
     """Drive a mission to its end; every wait is bounded, every fallback is logged as a status event."""
     cfg = mission.cfg
-    mission.event(f"mission {mission.mission_id} started ({mission.method}, {mission.max_steps} observations)")
+    if mission.resumed:
+        mission.event(f"planner restarted: mission {mission.mission_id} resumed at step {mission.step}/"
+                      f"{mission.max_steps}; map and graph re-read ({mission.nodes.n} nodes)")
+    else:
+        mission.event(f"mission {mission.mission_id} started ({mission.method}, {mission.max_steps} observations)")
     io.publish_status(mission.status())
     last: MissionStatus | None = None
     while not mission.done:
@@ -329,8 +396,10 @@ def run_mission(mission: Mission, io: MissionIO) -> MissionStatus:
             occ, robot = io.query_map_and_robot()
             mission.on_sim_restart(occ, robot)
         if "graph" in back:
-            mission.event("graph service restarted: re-read graph/state")
+            mission.event("graph service back after an outage (restart or freeze): re-read graph/state")
             mission.on_graph(io.query_graph_state(), source="state after graph restart")
+        if "perception" in back:
+            mission.event("perception service back after an outage (restart or freeze)")
         goal = mission.next_goal()
         if goal is None:
             break

@@ -8,12 +8,16 @@ and ``graph/state``; publishes ``planner/goal`` and ``mission/status``. Missions
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import os
 import queue
 import sys
+import tempfile
 import threading
 import time
 from collections import OrderedDict
+from pathlib import Path
 
 from common import keys as K
 from common.bus import Node
@@ -34,6 +38,36 @@ from services.planner.mission import Mission, run_mission
 log = logging.getLogger("scout.planner")
 
 _KEEP = 64  # recent goal results / graph updates kept for matching
+STATE_FILE = "mission_state.json"
+
+
+def write_state(path: Path, state: dict[str, object]) -> None:
+    """Write the mission state atomically (temp file, fsync, rename): a reader never sees a torn file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_state(path: Path) -> dict[str, object] | None:
+    """The persisted state of a mission that was still running, or None (none, finished, or unreadable: logged)."""
+    try:
+        state = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        log.error("mission state unreadable, not resuming", extra=kv(path=str(path), error=str(exc)))
+        return None
+    if not isinstance(state, dict) or state.get("done", True):
+        return None
+    return state
 
 
 class _Keyed:
@@ -51,14 +85,15 @@ class _Keyed:
                 self._items.popitem(last=False)
             self._cond.notify_all()
 
-    def wait(self, key: int, timeout_s: float, cancelled: threading.Event, other: threading.Event) -> object | None:
+    def wait(self, key: int, timeout_s: float, *events: threading.Event) -> object | None:
+        """Take item ``key``, waiting up to ``timeout_s``; None at the deadline or as soon as any event is set."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
                 if key in self._items:
                     return self._items.pop(key)
                 left = deadline - time.monotonic()
-                if left <= 0 or cancelled.is_set() or other.is_set():
+                if left <= 0 or any(e.is_set() for e in events):
                     return None
                 self._cond.wait(min(left, 0.1))
 
@@ -77,19 +112,50 @@ class BusMissionIO:
         self.results, self.updates = results, updates
         self.abort = abort
         self._restarts, self._restarts_lock = restarts, restarts_lock
+        self.mission: Mission | None = None  # the running mission (for events and persistence)
+        self.state_file = Path(cfg.state_dir) / STATE_FILE if cfg.state_dir else None
+        # Set by liveliness when a peer comes back, so that a wait on something the dead peer owed ends early.
+        self.sim_back = threading.Event()
+        self.pipeline_back = threading.Event()  # graph or perception
+        self._last_goal: Goal | None = None
+
+    def _event(self, text: str) -> None:
+        if self.mission is not None:
+            self.mission.event(text)
 
     def publish_goal(self, goal: Goal) -> None:
+        self.sim_back.clear()
+        self._last_goal = goal
         self.goal_pub.put(goal)
         log.info("goal", extra=kv(goal_id=goal.goal_id, x_m=round(goal.x_m, 3), y_m=round(goal.y_m, 3),
                                   yaw_rad=round(goal.yaw_rad, 3), kind=goal.kind, reason=goal.reason,
                                   S_final=round(goal.scores.get("S_final", 0.0), 4)))
 
     def wait_goal_result(self, goal_id: int, timeout_s: float) -> GoalResult | None:
-        res = self.results.wait(goal_id, timeout_s, self.abort, self.node.stopping)
-        return res if isinstance(res, GoalResult) else None
+        deadline = time.monotonic() + timeout_s
+        while True:
+            res = self.results.wait(goal_id, deadline - time.monotonic(), self.abort, self.node.stopping,
+                                    self.sim_back)
+            if res is not None or not self.sim_back.is_set() or self.should_stop():
+                return res if isinstance(res, GoalResult) else None
+            # The sim died with this goal in flight (its mailbox went with it): send the goal again once the new
+            # sim subscribes. Moving to a goal it already reached costs the sim nothing but a new frame.
+            self.sim_back.clear()
+            self._wait_goal_subscriber(deadline)
+            if self._last_goal is not None and self._last_goal.goal_id == goal_id:
+                self._event(f"sim came back while goal {goal_id} was pending: goal re-sent")
+                self.goal_pub.put(self._last_goal)
+
+    def _wait_goal_subscriber(self, deadline: float) -> None:
+        while not self.goal_pub.has_subscribers and time.monotonic() < deadline and not self.should_stop():
+            self.node.stopping.wait(0.05)
 
     def wait_graph_update(self, frame_id: int, timeout_s: float) -> SceneGraph | None:
-        res = self.updates.wait(frame_id, timeout_s, self.abort, self.node.stopping)
+        self.pipeline_back.clear()
+        res = self.updates.wait(frame_id, timeout_s, self.abort, self.node.stopping, self.pipeline_back)
+        if res is None and self.pipeline_back.is_set() and not self.should_stop():
+            # The frame's observations died with the perception or graph process: do not wait the full timeout.
+            self._event(f"graph/perception came back while frame {frame_id} was pending")
         return res if isinstance(res, SceneGraph) else None
 
     def query_graph_state(self) -> SceneGraph | None:
@@ -101,6 +167,13 @@ class BusMissionIO:
         return occ, robot
 
     def publish_status(self, status: MissionStatus) -> None:
+        if self.state_file is not None and self.mission is not None:
+            # Persist before announcing: a status that went out is never replayed differently after a restart.
+            try:
+                write_state(self.state_file, self.mission.snapshot())
+            except OSError as exc:
+                self.node.count("errors.state_write")
+                log.error("mission state not written", extra=kv(path=str(self.state_file), error=str(exc)))
         self.status_pub.put(status)
         log.info("status", extra=kv(
             mission=status.mission_id, step=status.step, coverage=round(status.coverage, 3),
@@ -129,6 +202,7 @@ class PlannerService:
         self._restarts_lock = threading.Lock()
         self._seen_alive: dict[str, bool] = {}
         self._next_goal_id = int(time.time() * 1000) % 1_000_000_000  # unique across planner restarts
+        self._resume: dict[str, object] | None = None  # the persisted running mission, taken over at start-up
         self.goal_pub = node.publisher(K.GOAL)
         self.status_pub = node.publisher(K.MISSION_STATUS)
         node.subscribe(K.GOAL_RESULT, lambda r: self.results.put(r.goal_id, r))
@@ -148,14 +222,36 @@ class PlannerService:
         self.commands.put(cmd)
 
     def _on_alive(self, service: str, alive: bool) -> None:
-        if service not in ("sim", "graph"):
+        if service not in ("sim", "graph", "perception"):
             return
         was = self._seen_alive.get(service)
         self._seen_alive[service] = alive
+        if not alive and was:
+            self.node.count(f"peer_lost.{service}")
+            log.warning("service lost", extra=kv(service=service))
         if alive and was is False:
             with self._restarts_lock:
                 self._restarts.add(service)
+            (self.io.sim_back if service == "sim" else self.io.pipeline_back).set()
+            self.node.count(f"peer_back.{service}")
             log.info("service came back", extra=kv(service=service))
+
+    def resume_persisted(self) -> None:
+        """At start-up: if the previous planner process left a running mission, queue it to be taken over."""
+        if self.io.state_file is None:
+            return
+        state = read_state(self.io.state_file)
+        if state is None:
+            return
+        try:
+            cmd = MissionCommand(command="start", mission_id=str(state["mission_id"]), method=str(state["method"]),
+                                 max_observations=int(state["max_steps"]))  # type: ignore[call-overload]
+        except (KeyError, TypeError, ValueError) as exc:
+            log.error("mission state unusable, not resuming", extra=kv(error=str(exc)))
+            return
+        self._resume = state
+        log.info("resuming persisted mission", extra=kv(mission=cmd.mission_id, step=state.get("step")))
+        self.commands.put(cmd)
 
     def _work(self) -> None:
         while not self.node.stopping.is_set():
@@ -208,8 +304,15 @@ class PlannerService:
         self.results.clear()
         mission = Mission(self.cfg, mission_id=cmd.mission_id, method=cmd.method, max_steps=cmd.max_observations,
                           occupancy=occ, robot=robot, graph=graph, first_goal_id=self._next_goal_id)
+        resume, self._resume = self._resume, None
+        if resume is not None and resume.get("mission_id") == cmd.mission_id:
+            try:
+                mission.restore(resume)
+            except ValueError as exc:
+                mission.event(f"persisted mission state not resumed: {exc}")
         if graph is None:
             mission.event("graph/state unavailable at start: starting from an empty graph")
+        self.io.mission = mission
         final = run_mission(mission, self.io)
         self._next_goal_id = mission._next_goal_id
         self.node.count("missions")
@@ -221,6 +324,7 @@ def run(cfg: PlannerConfig) -> None:
     """Run the planner until SIGTERM/SIGINT."""
     with Node("planner", cfg.bus) as node:
         svc = PlannerService(node, cfg)
+        svc.resume_persisted()
         svc.worker.start()
         if cfg.autostart:
             svc.commands.put(MissionCommand(command="start", mission_id=cfg.mission_id, method=cfg.method,

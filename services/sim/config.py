@@ -25,6 +25,7 @@ class SimConfig:
     seed: int = 0
     map_file: str | None = None  # ROS map_server YAML to serve instead of the map computed from the world
     map_resolution_m: float = 0.05
+    state_dir: str = ""  # where the robot pose and frame counter are kept, so that a restarted sim resumes there
 
     def __post_init__(self) -> None:
         if self.renderer not in ("auto", "egl", "tiny"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -34,6 +35,24 @@ class Simulator:
         self.pose: BasePose = world.start_pose
         self.next_frame_id = 0
         self.publish_segmentation = publish_segmentation
+
+    def state(self) -> dict[str, float | int]:
+        """What a restarted simulator needs to resume: the base pose and the next frame id (JSON-ready)."""
+        return {"x_m": self.pose.x_m, "y_m": self.pose.y_m, "yaw_rad": self.pose.yaw_rad,
+                "next_frame_id": self.next_frame_id}
+
+    def restore(self, state: dict[str, object]) -> None:
+        """Resume from ``state()``: frame ids continue (the graph rejects a frame id it already integrated) and
+        the robot stands where it stood. Raises ValueError on a malformed or non-finite state."""
+        try:
+            x, y, yaw = (float(state[k]) for k in ("x_m", "y_m", "yaw_rad"))  # type: ignore[arg-type]
+            next_id = int(state["next_frame_id"])  # type: ignore[call-overload]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"bad sim state: {exc}") from exc
+        if not all(math.isfinite(v) for v in (x, y, yaw)) or next_id < 0:
+            raise ValueError(f"bad sim state: pose ({x}, {y}, {yaw}), next_frame_id {next_id}")
+        self.pose = BasePose(x_m=x, y_m=y, yaw_rad=yaw)
+        self.next_frame_id = next_id
 
     def render_frame(self, *, goal_id: int) -> Frame:
         """Render at the current pose and return it as the next Frame."""

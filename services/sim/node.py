@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import os
 import sys
+import tempfile
+from pathlib import Path
 
 from common import keys as K
 from common.bus import Mailbox, Node
@@ -17,14 +21,47 @@ from services.sim.scenario import ScenarioError, load_scenario
 from services.sim.world import World
 
 log = logging.getLogger("scout.sim")
+STATE_FILE = "sim_state.json"
+
+
+def save_state(path: Path, sim: Simulator) -> None:
+    """Write the sim's resumable state atomically (temp file, fsync, rename): a reader never sees a torn file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(sim.state(), f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_state(path: Path, sim: Simulator) -> bool:
+    """Resume ``sim`` from ``path`` if it exists; a corrupt file is logged and ignored (the sim starts afresh)."""
+    try:
+        state = json.loads(path.read_text())
+        sim.restore(state)
+    except FileNotFoundError:
+        return False
+    except (OSError, ValueError) as exc:
+        log.error("sim state unreadable, starting from the scenario start", extra=kv(path=str(path), error=str(exc)))
+        return False
+    log.info("sim state resumed", extra=kv(path=str(path), next_frame_id=sim.next_frame_id,
+                                           x_m=round(sim.pose.x_m, 3), y_m=round(sim.pose.y_m, 3)))
+    return True
 
 
 class _GoalServer:
     """Handles the newest goal, one per call. Called on the main thread: pybullet's EGL context belongs to the
     thread that created it, and rendering from another thread crashes the process (SIGSEGV with Mesa llvmpipe)."""
 
-    def __init__(self, node: Node, sim: Simulator, box: Mailbox, frame_pub, result_pub) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, node: Node, sim: Simulator, box: Mailbox, frame_pub, result_pub,  # type: ignore[no-untyped-def]
+                 state_file: Path | None = None) -> None:
         self.node, self.sim, self.box, self.frame_pub, self.result_pub = node, sim, box, frame_pub, result_pub
+        self.state_file = state_file
         self.dropped_seen = 0
 
     def __call__(self) -> None:
@@ -41,6 +78,9 @@ class _GoalServer:
             self.node.count("errors.goal")
             log.exception("goal failed", extra=kv(goal_id=goal.goal_id))
             return
+        if self.state_file is not None:
+            # Before anything is published: a frame id that went out is never handed out again after a restart.
+            save_state(self.state_file, self.sim)
         if step.frame is not None:
             self.frame_pub.put(step.frame)  # the frame goes first: a planner that sees the result can rely on it
             self.node.count("frames")
@@ -65,6 +105,9 @@ def run(cfg: SimConfig) -> None:
             occupancy = world.occupancy_map(cfg.map_resolution_m)
         sim = Simulator(world, occupancy, tolerance_xy_m=cfg.tolerance_xy_m, tolerance_yaw_rad=cfg.tolerance_yaw_rad,
                         seed=cfg.seed, publish_segmentation=cfg.publish_segmentation)
+        state_file = Path(cfg.state_dir) / STATE_FILE if cfg.state_dir else None
+        if state_file is not None:
+            load_state(state_file, sim)
         ground_truth = world.ground_truth()
         robot = world.robot_description()
         log.info("world ready", extra=kv(scenario=scenario.name, renderer=world.renderer_name,
@@ -79,7 +122,7 @@ def run(cfg: SimConfig) -> None:
             node.queryable(K.ROBOT, lambda _req: robot)
             box = node.subscribe_latest(K.GOAL)
             log.info("sim ready", extra=kv(renderer=world.renderer_name))
-            node.spin(tick=_GoalServer(node, sim, box, frame_pub, result_pub), period_s=0.001)
+            node.spin(tick=_GoalServer(node, sim, box, frame_pub, result_pub, state_file), period_s=0.001)
     finally:
         world.close()
 
