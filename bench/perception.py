@@ -2,12 +2,20 @@
 
 For every scene, >= 20 viewpoints on arcs in front of the shelf, each backend (embedded, simulated) processes the
 640x480 frame; predictions are matched one-to-one to the privileged segmentation (greedy, mask IoU >= 0.5).
-Reports per backend: instance recall on >= 30%-visible objects (visible fraction = pixels in the scene / pixels of
+Reports per backend: instance recall on >= 30%-visible objects and furniture (``embedded_nostruct``: the embedded
+backend without its furniture proposals, for before/after) (visible fraction = pixels in the scene / pixels of
 the object rendered alone), precision (matched / predicted), top-1 accuracy of the in-frame belief argmax
 softmax(tau cos(f_vis, e_c)) on matched instances, and median time per frame. For ``embedded`` it also compares
 f_vis fusion weights (crop-only w=1, mask-only w=0, fused) and ConSE variants on the matched instances, and the
 ConSE top-1 on privileged masks (comparable to the 30/77 baseline in shared/notes/models.md).
 Ends with one line of JSON holding every figure.
+
+``--calibrate``: temperature scaling (Guo et al. 2017) of q(c) = softmax(tau cos(f_vis, e_c)) per backend. Seeded
+random viewpoints in free space around the shelf (both scenes; a cell is free when the prior occupancy map is free
+within the robot footprint), every matched instance (objects and furniture, IoU >= 0.5) gives its cosines to the
+scene vocabulary and its true label; tau minimises the NLL over them. Prints NLL / ECE (10 bins) / top-1 / mean
+confidence before (tau 30, and the graph's old 100) and after, a 2-fold check (fit on even views, evaluated on odd),
+and for ``simulated`` the belief per sensor-quality band. Ends with one line of JSON.
 """
 
 from __future__ import annotations
@@ -22,9 +30,11 @@ import numpy as np
 
 from common.messages import BasePose, Frame
 from services.perception.backends import build_perceiver
+from services.perception.calibration import calibration_report, fit_temperature
 from services.perception.config import PerceptionConfig
 from services.perception.core import Proposal, crop_pair, in_frame_belief
 from services.perception.embedded import ConSEEmbedder
+from services.perception.simulated import SimulatedSensor, box_hull_pixels
 from services.perception.text import MiniLMEncoder
 from services.sim.scenario import load_scenario
 from services.sim.world import World
@@ -53,6 +63,133 @@ def viewpoints(world: World, n: int) -> list[BasePose]:
     return poses[:n]
 
 
+def random_viewpoints(world: World, n: int, *, seed: int, min_range_m: float = 0.8,
+                      max_range_m: float = 3.0, yaw_jitter_deg: float = 20.0) -> list[BasePose]:
+    """n seeded base poses uniform in free space at ``min_range_m``-``max_range_m`` from the shelf centre, yawed at
+    it +- ``yaw_jitter_deg`` (free: every occupancy cell within the footprint radius + 5 cm is free)."""
+    rng = np.random.default_rng(seed)
+    gt = world.ground_truth()
+    shelf = next(o for o in gt.objects if o.label == "shelf")
+    c = (shelf.box_min[:2] + shelf.box_max[:2]) / 2.0
+    occ = world.occupancy_map(0.05)
+    grid = occ.grid
+    clear_m = world.scenario.robot.footprint_radius_m + 0.05
+    sx, sy = world.scenario.room.size_x_m, world.scenario.room.size_y_m
+    poses: list[BasePose] = []
+    for _ in range(200 * n):
+        if len(poses) == n:
+            break
+        x, y = rng.uniform(-sx / 2, sx / 2), rng.uniform(-sy / 2, sy / 2)
+        r = math.hypot(x - c[0], y - c[1])
+        if not min_range_m <= r <= max_range_m:
+            continue
+        c0 = int((x - clear_m - occ.origin_x_m) / occ.resolution_m)
+        c1 = int((x + clear_m - occ.origin_x_m) / occ.resolution_m) + 1
+        r0 = int((y - clear_m - occ.origin_y_m) / occ.resolution_m)
+        r1 = int((y + clear_m - occ.origin_y_m) / occ.resolution_m) + 1
+        if c0 < 0 or r0 < 0 or r1 > grid.shape[0] or c1 > grid.shape[1] or grid[r0:r1, c0:c1].any():
+            continue
+        yaw = math.atan2(c[1] - y, c[0] - x) + math.radians(rng.uniform(-yaw_jitter_deg, yaw_jitter_deg))
+        poses.append(BasePose(x_m=float(x), y_m=float(y), yaw_rad=float(yaw)))
+    return poses
+
+
+def calibrate(args: argparse.Namespace) -> None:
+    """Fit tau per backend by temperature scaling on matched instances of random views (see module doc)."""
+    encoder = MiniLMEncoder()
+    backends = args.backends.split(",")
+    data: dict[str, dict[str, list]] = {be: defaultdict(list) for be in backends}
+    for si, scene in enumerate(args.scenes.split(",")):
+        scen = load_scenario(scene)
+        world = World.from_scenario(scen)
+        try:
+            gt = world.ground_truth()
+            labels_of = {o.object_id: o.label for o in gt.objects}
+            objs = {o.object_id: o for o in gt.objects}
+            vocab = list(scen.vocabulary)
+            perceivers = {}
+            for be in backends:
+                p = build_perceiver(PerceptionConfig(backend=be, vocabulary=vocab), encoder=encoder)
+                if be == "simulated":
+                    p.detector.set_ground_truth(gt)  # type: ignore[attr-defined]
+                perceivers[be] = p
+            poses = random_viewpoints(world, args.views, seed=args.seed + 1000 * si)
+            for vi, pose in enumerate(poses):
+                T = world.camera_pose_for(pose)
+                r = world.render(T)
+                seg = r.segmentation
+                present = [int(i) for i in np.unique(seg) if i >= 0]
+                frame = Frame(frame_id=vi, goal_id=0, stamp_s=float(vi), T_world_cam=r.T_world_cam,
+                              intrinsics=r.intrinsics, rgb=r.rgb, depth=r.depth, segmentation=seg)
+                line = []
+                for be, p in perceivers.items():
+                    obs = p.process(frame)
+                    masks = []
+                    for o in obs.observations:
+                        m = np.zeros(seg.shape, bool)
+                        x0, y0, x1, y1 = o.bbox_xyxy.tolist()
+                        m[y0:y1, x0:x1] = o.mask
+                        masks.append(m)
+                    mt = match(masks, seg, present)
+                    for i, (oid, _) in mt.items():
+                        if labels_of[oid] not in vocab:
+                            continue
+                        o = obs.observations[i]
+                        d = data[be]
+                        d["cos"].append(p.label_embeddings @ o.f_vis)
+                        d["y"].append(vocab.index(labels_of[oid]))
+                        d["fold"].append(vi % 2)
+                        d["furniture"].append(objs[oid].kind != "object")
+                        if be == "simulated":
+                            n_px = int((seg == oid).sum())
+                            hull = box_hull_pixels(objs[oid], frame)
+                            d["quality"].append(SimulatedSensor.quality(
+                                objs[oid], r.T_world_cam, visible_fraction=n_px / hull if hull else 0.0,
+                                area_px=float(n_px)))
+                    line.append(f"{be} {len(mt)} matched")
+                print(f"{scene} view {vi} ({pose.x_m:+.2f}, {pose.y_m:+.2f}, {math.degrees(pose.yaw_rad):+.0f} deg): "
+                      + ", ".join(line), flush=True)
+        finally:
+            world.close()
+    results: dict[str, dict] = {}
+    for be in backends:
+        d = data[be]
+        if not d["y"]:
+            continue
+        S, y, fold = np.array(d["cos"]), np.array(d["y"]), np.array(d["fold"])
+        tau = fit_temperature(S, y)
+        res: dict = {"tau_fitted": tau, "n": len(y)}
+        for name, t in (("before_tau30", 30.0), ("before_tau100", 100.0), ("after", tau)):
+            res[name] = calibration_report(S, y, t)
+        tau_even = fit_temperature(S[fold == 0], y[fold == 0])
+        res["twofold"] = {"tau_even_views": tau_even,
+                          "odd_views_before_tau30": calibration_report(S[fold == 1], y[fold == 1], 30.0),
+                          "odd_views_after": calibration_report(S[fold == 1], y[fold == 1], tau_even)}
+        if be == "simulated":
+            qual = np.array(d["quality"])
+            bands = {}
+            for lo, hi in ((0.0, 0.2), (0.2, 0.5), (0.5, 0.8), (0.8, 1.01)):
+                sel = (qual >= lo) & (qual < hi)
+                if sel.any():
+                    bands[f"s{lo:.1f}-{min(hi, 1.0):.1f}"] = calibration_report(S[sel], y[sel], tau)
+            res["by_quality"] = bands
+        results[be] = res
+    for be, res in results.items():
+        print(f"== {be}: tau fitted {res['tau_fitted']:.2f} on {res['n']} matched instances")
+        for name in ("before_tau30", "before_tau100", "after"):
+            rep = res[name]
+            print(f"  {name:14s} tau={rep['tau']:7.2f} NLL={rep['nll']:.3f} ECE={rep['ece']:.3f} "
+                  f"top1={rep['top1']:.3f} conf={rep['mean_confidence']:.3f} H={rep['mean_entropy_nats']:.2f}")
+        tf = res["twofold"]
+        print(f"  2-fold: tau(even)={tf['tau_even_views']:.2f}; odd views ECE {tf['odd_views_before_tau30']['ece']:.3f}"
+              f" (tau 30) -> {tf['odd_views_after']['ece']:.3f}, NLL {tf['odd_views_before_tau30']['nll']:.3f} -> "
+              f"{tf['odd_views_after']['nll']:.3f}")
+        for band, rep in res.get("by_quality", {}).items():
+            print(f"  quality {band}: n={rep['n']} top1={rep['top1']:.3f} conf={rep['mean_confidence']:.3f} "
+                  f"H={rep['mean_entropy_nats']:.2f} nats")
+    print(json.dumps(results))
+
+
 def match(pred_masks: list[np.ndarray], seg: np.ndarray, ids: list[int]) -> dict[int, tuple[int, float]]:
     """Greedy one-to-one matching by mask IoU >= 0.5: prediction index -> (object id, IoU)."""
     cands = []
@@ -75,11 +212,24 @@ def match(pred_masks: list[np.ndarray], seg: np.ndarray, ids: list[int]) -> dict
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--views", type=int, default=20)
+    ap.add_argument("--views", type=int, default=None, help="viewpoints per scene (default 20, --calibrate 40)")
     ap.add_argument("--scenes", default="simple,challenging")
     ap.add_argument("--backends", default="embedded,simulated")
     ap.add_argument("--fusion-weight", type=float, default=None)
+    ap.add_argument("--calibrate", action="store_true", help="fit tau per backend (temperature scaling)")
+    ap.add_argument("--seed", type=int, default=0, help="viewpoint seed of --calibrate")
+    ap.add_argument("--legacy-sensor", action="store_true",
+                    help="simulated: the sensor model without noise floor (ETA 0.8, ETA_0 0, S_FLOOR 1)")
     args = ap.parse_args()
+    if args.legacy_sensor:  # the simulated sensor model before its noise floor (for the before/after figures)
+        from services.perception import simulated
+
+        simulated.ETA, simulated.ETA_0, simulated.S_FLOOR = 0.8, 0.0, 1.0
+    if args.calibrate:
+        args.views = args.views or 40
+        calibrate(args)
+        return
+    args.views = args.views or 20
     encoder = MiniLMEncoder()
     results: dict[str, dict] = {}
     times: dict[str, list[float]] = defaultdict(list)
@@ -99,8 +249,11 @@ def main() -> None:
             vocab = list(scen.vocabulary)
             perceivers = {}
             for be in args.backends.split(","):
-                kw = {} if args.fusion_weight is None else {"fusion_weight_crop": args.fusion_weight}
-                p = build_perceiver(PerceptionConfig(backend=be, vocabulary=vocab, **kw), encoder=encoder)
+                kw: dict = {} if args.fusion_weight is None else {"fusion_weight_crop": args.fusion_weight}
+                if be == "embedded_nostruct":  # the embedded backend without furniture proposals (before/after)
+                    kw["propose_structures"] = False
+                p = build_perceiver(PerceptionConfig(backend=be.split("_")[0], vocabulary=vocab, **kw),
+                                    encoder=encoder)
                 if be == "simulated":
                     p.detector.set_ground_truth(gt)  # type: ignore[attr-defined]
                 perceivers[be] = p
@@ -115,6 +268,7 @@ def main() -> None:
                     alone = int((world.render_alone(oid, T).segmentation == oid).sum())
                     vis[oid] = float((seg == oid).sum()) / alone if alone else 0.0
                 targets = [oid for oid in present if vis[oid] >= 0.3 and kind_of[oid] == "object"]
+                furniture = [oid for oid in present if vis[oid] >= 0.3 and kind_of[oid] != "object"]
                 frame = Frame(frame_id=vi, goal_id=0, stamp_s=float(vi), T_world_cam=r.T_world_cam,
                               intrinsics=r.intrinsics, rgb=r.rgb, depth=r.depth, segmentation=seg)
                 for be, p in perceivers.items():
@@ -134,6 +288,19 @@ def main() -> None:
                     c["targets"] += len(targets)
                     matched_targets = {oid for (oid, _) in mt.values() if oid in targets}
                     c["targets_found"] += len(matched_targets)
+                    c["furniture_targets"] += len(furniture)
+                    found_f = {oid for (oid, _) in mt.values() if oid in furniture}
+                    c["furniture_found"] += len(found_f)
+                    for oid in found_f:
+                        c[f"furniture_found_{labels_of[oid]}"] += 1
+                    for oid in furniture:
+                        c[f"furniture_targets_{labels_of[oid]}"] += 1
+                    for i, (oid, _) in mt.items():
+                        if kind_of[oid] != "object":
+                            o = obs.observations[i]
+                            c["furniture_label_total"] += 1
+                            c["furniture_label_correct"] += int(vocab[int(np.argmax(o.label_scores))]
+                                                                == labels_of[oid])
                     for i, (oid, _) in mt.items():
                         if kind_of[oid] != "object":
                             continue
@@ -178,6 +345,13 @@ def main() -> None:
     for be, c in counts.items():
         results[be] = {
             "recall_visible30": c["targets_found"] / max(1, c["targets"]),
+            "targets": c["targets"],
+            "furniture_recall_visible30": c["furniture_found"] / max(1, c["furniture_targets"]),
+            "furniture_targets": c["furniture_targets"],
+            "recall_incl_furniture": (c["targets_found"] + c["furniture_found"])
+            / max(1, c["targets"] + c["furniture_targets"]),
+            "furniture_top1_matched": c["furniture_label_correct"] / max(1, c["furniture_label_total"]),
+            **{k: v for k, v in c.items() if k.startswith(("furniture_found_", "furniture_targets_"))},
             "precision": c["pred_matched"] / max(1, c["pred"]),
             "top1_matched": c["label_correct"] / max(1, c["label_total"]),
             "matched_labelled": c["label_total"],

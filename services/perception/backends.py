@@ -9,11 +9,29 @@ from .text import MiniLMEncoder
 #: Measured best f_vis fusion weight per backend (bench/perception.py; the simulated sensor ignores it).
 DEFAULT_FUSION_WEIGHT = {"embedded": 0.75, "openvocab": 0.5, "simulated": 0.5}
 
+#: Calibrated temperature tau of q(c) = softmax(tau cos(f_vis, e_c)) per backend: temperature scaling (Guo et al.
+#: 2017, minimum NLL of the true label) on matched instances of rendered frames, fitted by
+#: `.venv/bin/python bench/perception.py --calibrate` (defaults: --views 40 per scene, seed 0, both scenes, scene
+#: vocabularies); numbers in docs/perception.md. openvocab uses the CLIP model's own logit scale instead.
+DEFAULT_TAU = {"embedded": 10.8, "simulated": 33.0}
 
-def pipeline_params(cfg: PerceptionConfig) -> PipelineParams:
-    """The core's numbers from the service config."""
+
+def resolve_tau(cfg: PerceptionConfig, *, model_logit_scale: float | None = None) -> float:
+    """The tau in use: the configured one, else the backend's default (openvocab: the model's logit scale)."""
+    if cfg.tau is not None:
+        return float(cfg.tau)
+    if cfg.backend == "openvocab":
+        if model_logit_scale is None or not model_logit_scale > 0:
+            raise ValueError("openvocab needs the embedder's logit scale (or an explicit tau)")
+        return float(model_logit_scale)
+    return DEFAULT_TAU[cfg.backend]
+
+
+def pipeline_params(cfg: PerceptionConfig, *, model_logit_scale: float | None = None) -> PipelineParams:
+    """The core's numbers from the service config (``model_logit_scale``: CLIP's exp(logit_scale), openvocab)."""
     w = cfg.fusion_weight_crop if cfg.fusion_weight_crop is not None else DEFAULT_FUSION_WEIGHT[cfg.backend]
-    return PipelineParams(fusion_weight_crop=w, tau=cfg.tau, dbscan_eps_m=cfg.dbscan_eps_m,
+    tau = resolve_tau(cfg, model_logit_scale=model_logit_scale)
+    return PipelineParams(fusion_weight_crop=w, tau=tau, dbscan_eps_m=cfg.dbscan_eps_m,
                           dbscan_min_points=cfg.dbscan_min_points, voxel_m=cfg.voxel_m,
                           min_mask_pixels=cfg.min_mask_pixels, min_points=cfg.min_points,
                           min_confidence=cfg.min_confidence, max_depth_m=cfg.max_depth_m)
@@ -21,7 +39,6 @@ def pipeline_params(cfg: PerceptionConfig) -> PipelineParams:
 
 def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = None) -> Perceiver:
     """The ``Perceiver`` of ``cfg.backend`` (models are loaded here, once)."""
-    params = pipeline_params(cfg)
     if cfg.backend == "openvocab":
         from .openvocab import load_openvocab
 
@@ -29,7 +46,8 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
                                        embedder_model=cfg.embedder_model, device=cfg.device,
                                        box_threshold=cfg.box_threshold, text_threshold=cfg.text_threshold)
         return Perceiver(backend="openvocab", labels=cfg.vocabulary, detector=det, segmenter=seg, embedder=emb,
-                         params=params)
+                         params=pipeline_params(cfg, model_logit_scale=emb.logit_scale))
+    params = pipeline_params(cfg)
     encoder = encoder or MiniLMEncoder()
     if cfg.backend == "simulated":
         from .simulated import SimulatedSensor
@@ -41,7 +59,7 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
 
     ssd = SSDDetector(score_threshold=cfg.ssd_score_threshold) if cfg.use_ssd else None
     proposer = DepthProposer(min_mask_pixels=cfg.min_mask_pixels, max_instance_extent_m=cfg.max_instance_extent_m,
-                             max_depth_m=cfg.max_depth_m, ssd=ssd)
+                             max_depth_m=cfg.max_depth_m, ssd=ssd, propose_structures=cfg.propose_structures)
     emb = ConSEEmbedder(encoder=encoder, top_k=cfg.conse_top_k, center=cfg.center_text_space, csls=cfg.csls,
                         crop_margin=cfg.crop_margin)
     return Perceiver(backend="embedded", labels=cfg.vocabulary, detector=proposer, segmenter=proposer, embedder=emb,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -49,8 +50,10 @@ class PerceptionConfig:
     #: f_vis = w * f(crop) + (1 - w) * f(masked crop), then L2-normalised (paper: "fused by a weighted sum").
     #: None: the backend's measured default (embedded 1.0, see docs/perception.md; openvocab 0.5).
     fusion_weight_crop: float | None = None
-    #: Temperature tau of the in-frame belief q(c) = softmax(tau * cos(f_vis, e_c)) used for label_scores.
-    tau: float = 30.0
+    #: Temperature tau of the in-frame belief q(c) = softmax(tau * cos(f_vis, e_c)) used for label_scores and
+    #: published as Vocabulary.logit_scale. None: the backend's calibrated default (backends.DEFAULT_TAU,
+    #: temperature scaling, see docs/perception.md); openvocab: CLIP's own logit scale exp(model.logit_scale).
+    tau: float | None = None
     #: DBSCAN denoising of the lifted support points (metres, count), after a voxel downsample of voxel_m.
     dbscan_eps_m: float = 0.03
     dbscan_min_points: int = 8
@@ -74,6 +77,8 @@ class PerceptionConfig:
     csls: bool = True
     #: Largest extent (m) an instance may have; bigger clusters are structure (walls, furniture sides).
     max_instance_extent_m: float = 0.9
+    #: Class-agnostic proposals of supporting structures (furniture: regions around the removed support planes).
+    propose_structures: bool = True
     #: Context margin around the box crop, as a fraction of the box size.
     crop_margin: float = 0.5
 
@@ -106,7 +111,7 @@ class PerceptionConfig:
             raise ValueError(f"device must be auto, cpu or cuda, got {self.device!r}")
         if self.fusion_weight_crop is not None and not 0.0 <= self.fusion_weight_crop <= 1.0:
             raise ValueError(f"fusion_weight_crop must be in [0, 1], got {self.fusion_weight_crop}")
-        if self.tau <= 0:
+        if self.tau is not None and not (math.isfinite(self.tau) and self.tau > 0):
             raise ValueError(f"tau must be positive, got {self.tau}")
         if self.dbscan_eps_m <= 0 or self.dbscan_min_points < 1 or self.voxel_m < 0:
             raise ValueError("dbscan_eps_m must be > 0, dbscan_min_points >= 1 and voxel_m >= 0")

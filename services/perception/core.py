@@ -130,7 +130,11 @@ def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
     if voxel_m <= 0 or len(points) == 0:
         return points
     keys = np.floor(points / voxel_m).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    # one int64 per voxel (row-major over the span): a 1-D unique is far faster than unique(axis=0)
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, first = np.unique(flat, return_index=True)
     return points[np.sort(first)]
 
 
@@ -163,9 +167,18 @@ def dbscan_labels(points: np.ndarray, *, eps_m: float, min_points: int) -> np.nd
     return labels
 
 
-def denoise_points(points: np.ndarray, *, eps_m: float, min_points: int, voxel_m: float) -> np.ndarray:
-    """Voxel-downsample, DBSCAN, and keep the largest cluster (the object's support; the rest is noise)."""
+def denoise_points(points: np.ndarray, *, eps_m: float, min_points: int, voxel_m: float,
+                   max_points: int | None = None) -> np.ndarray:
+    """Voxel-downsample, DBSCAN, and keep the largest cluster (the object's support; the rest is noise).
+
+    With ``max_points``, a cloud that keeps more voxels than that (furniture) is re-voxelised coarser, by
+    sqrt(n / max_points) (surfaces: count ~ 1 / voxel^2), and DBSCAN's eps grows by the same factor.
+    """
     pts = voxel_downsample(points, voxel_m)
+    if max_points is not None and voxel_m > 0 and len(pts) > max_points:
+        k = float(np.sqrt(len(pts) / max_points))
+        pts = voxel_downsample(pts, voxel_m * k)
+        eps_m *= k
     labels = dbscan_labels(pts, eps_m=eps_m, min_points=min_points)
     if (labels >= 0).sum() == 0:
         return pts[:0]
@@ -228,6 +241,8 @@ class PipelineParams:
     min_points: int = 15
     min_confidence: float = 0.0
     max_depth_m: float = 8.0
+    #: Support points kept per instance at most (bigger clouds, i.e. furniture, are voxelised coarser).
+    max_support_points: int = 8000
 
 
 class Perceiver:
@@ -262,7 +277,8 @@ class Perceiver:
             if int(mask.sum()) < p.min_mask_pixels:
                 continue
             pts = backproject(frame.depth, frame.intrinsics, T_world_cam=frame.T_world_cam, mask=mask)
-            pts = denoise_points(pts, eps_m=p.dbscan_eps_m, min_points=p.dbscan_min_points, voxel_m=p.voxel_m)
+            pts = denoise_points(pts, eps_m=p.dbscan_eps_m, min_points=p.dbscan_min_points, voxel_m=p.voxel_m,
+                                 max_points=p.max_support_points)
             if len(pts) < p.min_points:
                 continue
             box = mask_bbox(mask)

@@ -8,7 +8,13 @@ Detector + segmenter (class-agnostic, finds objects no closed-set detector knows
   4. 4-connected components of what is left are the instances; pieces larger than ``max_instance_extent_m``
      (walls, furniture sides) or smaller than ``min_mask_pixels`` are dropped;
   5. optionally, SSD-MobileNet-v2 COCO boxes that no proposal explains add a proposal (foreground pixels of the
-     box near its median depth).
+     box near its median depth);
+  6. supporting structures (furniture), class-agnostic: 4-connected components of the depth-edge-cut pixels above
+     the floor (z > FLOOR_CLEAR_M) and outside the object proposals that hold at least a support plane's worth of
+     up-facing plane pixels above the floor (the removed shelf boards, table tops) are seeds; seeds whose xy
+     footprints overlap are one structure; its mask is every such pixel inside the vertical prism over the
+     footprint (+ STRUCT_MARGIN_M) from the floor up to its highest plane (+ STRUCT_MARGIN_M), so the wall behind
+     or above it is not part of it. No extent limit, labelled by the same embedder as any instance.
 Embedder (ConSE, Norouzi et al. ICLR 2014, in the MiniLM sentence space):
   f(image) = normalize( sum_{i in top-T} p_i t_i ),  p = EfficientNet-Lite3 ImageNet probabilities,
   t_i the MiniLM embedding of ImageNet class i's name. With ``center_text_space`` every text embedding (ImageNet
@@ -27,6 +33,7 @@ Hubness correction (CSLS, Conneau et al. ICLR 2018): some labels ("container", "
 from __future__ import annotations
 
 import importlib.util
+import itertools
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -43,6 +50,8 @@ DZ_REL = 0.03
 UP_NORMAL_Z = 0.85  # |n_z| above this counts as a horizontal surface
 PLANE_TOL_M = 0.012
 PLANE_MIN_SHARE = 0.005  # a support plane holds at least this share of the valid pixels
+FLOOR_CLEAR_M = 0.03  # world z above which a pixel is not floor (the world frame is gravity-aligned, floor z = 0)
+STRUCT_MARGIN_M = 0.04  # a structure's prism: footprint and top of its support planes plus this
 CLASSIFIER_SIZE = 280
 HUB_BETA = 0.5  # weight of the hubness coordinate (small: keeps cos(f_vis, f_vis') close to the ConSE cosine)
 CSLS_K = 5
@@ -120,7 +129,8 @@ class DepthProposer:
     """Class-agnostic instance masks from depth and colour (detector and segmenter of ``embedded``)."""
 
     def __init__(self, *, min_mask_pixels: int, max_instance_extent_m: float, max_depth_m: float,
-                 ssd: SSDDetector | None = None) -> None:
+                 ssd: SSDDetector | None = None, propose_structures: bool = True) -> None:
+        self.propose_structures = propose_structures
         self.min_mask_pixels = min_mask_pixels
         self.max_extent_m = max_instance_extent_m
         self.max_depth_m = max_depth_m
@@ -135,14 +145,16 @@ class DepthProposer:
         N = normals_from_points(P)
         up = valid & (np.abs(N[..., 2]) > UP_NORMAL_Z)
         heights = P[..., 2]
-        planes = support_plane_heights(heights[up], min_count=max(50, int(PLANE_MIN_SHARE * valid.sum())))
+        plane_min = max(50, int(PLANE_MIN_SHARE * valid.sum()))
+        planes = support_plane_heights(heights[up], min_count=plane_min)
         support = np.zeros_like(valid)
         for hz in planes:
             support |= up & (np.abs(heights - hz) < PLANE_TOL_M)
         # Everything at or below the lowest support plane is floor.
         if planes:
             support |= valid & (heights < min(planes) + PLANE_TOL_M)
-        free = valid & ~support & ~depth_edges(depth)
+        edges = depth_edges(depth)
+        free = valid & ~support & ~edges
         n_comp, comp, stats, _ = cv2.connectedComponentsWithStats(free.astype(np.uint8), connectivity=4)
         out: list[Proposal] = []
         for c in range(1, n_comp):
@@ -160,6 +172,13 @@ class DepthProposer:
             out.append(Proposal(box_xyxy=(x, y, x + w, y + h), score=1.0, mask=mask))
         if self.ssd is not None:
             out.extend(self._ssd_proposals(frame, depth, free, out))
+        if self.propose_structures and planes:
+            plane_px = np.zeros_like(valid)
+            for hz in planes:
+                plane_px |= up & (np.abs(heights - hz) < PLANE_TOL_M)
+            structures = structure_proposals(P, valid=valid, plane_px=plane_px, edges=edges, taken=out,
+                                             planes=planes, min_seed_px=max(self.min_mask_pixels, plane_min // 2))
+            out = [p for p in out if not p.extras.get("absorbed")] + structures
         return out
 
     def _ssd_proposals(self, frame: Frame, depth: np.ndarray, free: np.ndarray,
@@ -189,6 +208,77 @@ class DepthProposer:
     def segment(self, frame: Frame, proposals: list[Proposal]) -> list[Proposal]:
         """Masks come with the proposals."""
         return proposals
+
+
+def structure_proposals(P: np.ndarray, *, valid: np.ndarray, plane_px: np.ndarray, edges: np.ndarray,
+                        taken: Sequence[Proposal], planes: Sequence[float], min_seed_px: int) -> list[Proposal]:
+    """Class-agnostic proposals of supporting structures (furniture), step 6 of the module docstring.
+
+    ``P`` is the (H, W, 3) world point map, ``plane_px`` the up-facing pixels on the support planes at heights
+    ``planes``, ``taken`` the object proposals (their pixels are not structure). Returns one proposal per group
+    of seed components whose xy footprints overlap, with ``extras["structure"] = 1``. An object proposal that is
+    a piece of the structure (>= 80% inside its prism, and reaching below its lowest board or spanning the gap
+    between two of its boards: side panels; objects stand on boards) is merged into it and marked
+    ``extras["absorbed"] = 1``.
+    """
+    z = P[..., 2]
+    cand = valid & (z > FLOOR_CLEAR_M)
+    for prop in taken:
+        if prop.mask is not None:
+            cand &= ~prop.mask
+    n_comp, comp = cv2.connectedComponents((cand & ~edges).astype(np.uint8), connectivity=4)
+    seed_px = plane_px & cand
+    counts = np.bincount(comp[seed_px], minlength=n_comp)
+    seeds = [c for c in np.flatnonzero(counts >= min_seed_px).tolist() if c > 0]
+    # footprint (xy box of the seed points, trimmed) and top height of each seed component
+    boxes: list[tuple[np.ndarray, np.ndarray, float]] = []
+    for c in seeds:
+        pts = P[seed_px & (comp == c)]
+        # 0.5-99.5 percentile: drops the few pixels where a board meets the wall behind it (mixed normals look
+        # up-facing) yet keeps the boards' ends, which reach the side panels
+        lo, hi = np.percentile(pts[:, :2], [0.5, 99.5], axis=0)
+        boxes.append((lo - STRUCT_MARGIN_M, hi + STRUCT_MARGIN_M, float(np.percentile(pts[:, 2], 98))))
+    # union of seeds with overlapping footprints (a shelf's boards, seen apart through its openings)
+    group = list(range(len(boxes)))
+
+    def root(i: int) -> int:
+        while group[i] != i:
+            i = group[i]
+        return i
+
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            if np.all(boxes[i][0] <= boxes[j][1]) and np.all(boxes[j][0] <= boxes[i][1]):
+                group[root(j)] = root(i)
+    out: list[Proposal] = []
+    for r in sorted({root(i) for i in range(len(boxes))}):
+        members = [i for i in range(len(boxes)) if root(i) == r]
+        lo = np.min([boxes[i][0] for i in members], axis=0)
+        hi = np.max([boxes[i][1] for i in members], axis=0)
+        top = max(boxes[i][2] for i in members) + STRUCT_MARGIN_M
+        prism = ((P[..., 0] >= lo[0]) & (P[..., 0] <= hi[0]) & (P[..., 1] >= lo[1]) & (P[..., 1] <= hi[1])
+                 & (z <= top) & (z > FLOOR_CLEAR_M))
+        inside = cand & prism
+        seed_z = z[seed_px & np.isin(comp, [seeds[i] for i in members])]
+        boards = sorted(hz for hz in planes if hz > FLOOR_CLEAR_M
+                        and int((np.abs(seed_z - hz) < PLANE_TOL_M).sum()) >= min_seed_px // 2)
+        for prop in taken:
+            if prop.mask is None or prop.extras.get("absorbed") or not boards:
+                continue
+            pz = z[prop.mask]
+            if (prism[prop.mask]).mean() < 0.8:
+                continue
+            z_lo, z_hi = np.percentile(pz, [2, 98])
+            below = z_lo < boards[0] - 2 * PLANE_TOL_M
+            spans = any(z_lo < a + 2 * PLANE_TOL_M and z_hi > b - 2 * PLANE_TOL_M
+                        for a, b in itertools.pairwise(boards))
+            if below or spans:
+                inside |= prop.mask
+                prop.extras["absorbed"] = 1.0
+        box = mask_bbox(inside)
+        if box is not None:
+            out.append(Proposal(box_xyxy=box, score=1.0, mask=inside, extras={"structure": 1.0}))
+    return out
 
 
 class SSDDetector:

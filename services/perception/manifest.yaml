@@ -7,14 +7,15 @@ inputs:
 outputs:
   perception/observations: Observations (one per processed frame, possibly empty; backend field names the backend)
 queryables:
-  perception/vocabulary: Vocabulary (labels and their L2-normalised embeddings e_c, same space as f_vis)
+  perception/vocabulary: Vocabulary (labels, their L2-normalised embeddings e_c in the space of f_vis, and logit_scale = the tau of label_scores)
 queries:
   sim/ground_truth: GroundTruth (simulated backend only, labels of segmentation ids)
 env:
   SCOUT_BACKEND: embedded | simulated | openvocab (default embedded)
   SCOUT_VOCABULARY: comma-separated labels
   SCOUT_FUSION_WEIGHT_CROP: f_vis fusion weight of the box crop (1 - w for the masked crop)
-  SCOUT_TAU: temperature of label_scores
+  SCOUT_TAU: temperature tau of label_scores and Vocabulary.logit_scale (unset = calibrated backend default; openvocab = CLIP logit scale)
+  SCOUT_PROPOSE_STRUCTURES: class-agnostic furniture proposals (embedded, default true)
   SCOUT_DBSCAN_EPS_M: DBSCAN radius (m)
   SCOUT_DBSCAN_MIN_POINTS: DBSCAN core size
   SCOUT_USE_SSD: merge SSD-MobileNet COCO boxes (embedded)

@@ -88,7 +88,7 @@ def run(cfg: PerceptionConfig) -> None:
     perceiver = build_perceiver(cfg)
     log.info("backend ready", extra=kv(backend=cfg.backend, model_id=perceiver.embedder.model_id,
                                        labels=len(perceiver.labels), vocabulary_id=perceiver.vocabulary_id,
-                                       load_s=round(time.monotonic() - t0, 2)))
+                                       tau=perceiver.params.tau, load_s=round(time.monotonic() - t0, 2)))
     vocab = perceiver.vocabulary()
     with Node("perception", cfg.bus) as node:
         node.queryable(K.VOCABULARY, lambda _req: vocab)

@@ -137,6 +137,9 @@ class ClipEmbedder:
         self.comp, self.device, self.model_id = comp, device, model_id
         self.comp.model.to(device).eval()
         self.dim = int(self.comp.model.config.projection_dim)
+        # CLIP's learnt temperature: its contrastive loss is softmax(exp(logit_scale) cos), so this is the tau
+        # that fits its cosines (100 for the released models, whose logit scale was clipped at log 100).
+        self.logit_scale = float(self.comp.model.logit_scale.detach().exp().item())
 
     def embed_text(self, texts: Sequence[str]) -> np.ndarray:
         """CLIP text features of ``texts``."""

@@ -12,11 +12,16 @@ belief q(c) = softmax(tau cos(f_vis, e_c)) behaves like a real open-vocabulary d
                 normal of the object's widest vertical face (a flat box seen edge-on is hard; a mug is not)
     alpha    = s + (1 - s) * u,   u ~ U(0, 1)
     confuser c' ~ P(c') ∝ exp(KAPPA cos(e_true, e_c')), c' != true label  (text-close labels are confused)
-    f_vis    = normalize(alpha e_true + (1 - alpha) e_c' + ETA (1 - s) xi),   xi ~ N(0, I / D)
+    f_vis    = normalize(g_s (alpha e_true + (1 - alpha) e_c') + (ETA_0 + ETA (1 - s)) xi),   xi ~ N(0, I / D)
+    g_s      = S_FLOOR + (1 - S_FLOOR) s        (signal weight)
 
-With s = 1 the evidence is the true label's embedding; as s falls the evidence is flatter (noise) and more
-often points at a text-similar label. Draws use numpy's PCG64 seeded by (seed, frame_id, object_id), so a run is
-reproducible. Every observation it makes is published with backend="simulated".
+As s falls the evidence is weaker against the noise (flatter q) and more often points at a text-similar label.
+The noise floor ETA_0 keeps even a perfect view (s = 1) from being the true label's embedding itself: with the
+calibrated tau (temperature scaling, bench/perception.py --calibrate) such a view gives q(true) about 0.9, not 1,
+and is wrong now and then with a small margin, as a real detector is; before this floor (ETA_0 = 0, g_s = 1) every
+view with s > 0.5 was right with q(true) > 0.99, so a single view made a node's label certain and temperature
+scaling could only learn "good views are never wrong". Draws use numpy's PCG64 seeded by (seed, frame_id,
+object_id), so a run is reproducible. Every observation it makes is published with backend="simulated".
 """
 
 from __future__ import annotations
@@ -37,7 +42,9 @@ V_FULL = 0.75  # a fully visible object fills about this share of its box hull
 A_REF = 800.0  # pixels
 ANGLE_LOSS = 0.7
 KAPPA = 10.0
-ETA = 0.8
+ETA = 3.0  # noise weight that fades with quality
+ETA_0 = 2.5  # noise floor of every view (see module docstring)
+S_FLOOR = 0.1  # signal weight at s = 0
 
 
 def sensor_quality(*, visible_fraction: float, area_px: float, view_angle_rad: float, flatness: float) -> float:
@@ -114,6 +121,14 @@ class SimulatedSensor:
         return proposals
 
     # -- embedder ---------------------------------------------------------------------------------------------
+    @staticmethod
+    def quality(obj: GroundTruthObject, T_world_cam: np.ndarray, *, visible_fraction: float,
+                area_px: float) -> float:
+        """Sensor-model quality s of ``obj`` seen from ``T_world_cam`` (``sensor_quality`` with its view geometry)."""
+        theta, flat = view_geometry(obj, T_world_cam)
+        return sensor_quality(visible_fraction=visible_fraction, area_px=area_px, view_angle_rad=theta,
+                              flatness=flat)
+
     def embed_text(self, texts: Sequence[str]) -> np.ndarray:
         """MiniLM embeddings (the same space as the vocabulary)."""
         return self.encoder.encode(list(texts))
@@ -125,11 +140,9 @@ class SimulatedSensor:
         out = np.zeros((len(proposals), self.dim), dtype=np.float32)
         for i, prop in enumerate(proposals):
             obj = self.objects[prop.object_id]
-            theta, flat = view_geometry(obj, frame.T_world_cam)
-            s = sensor_quality(visible_fraction=prop.extras.get("visible_fraction", 1.0),
-                               area_px=prop.extras.get("area_px", float(prop.mask.sum()) if prop.mask is not None
-                                                       else 0.0),
-                               view_angle_rad=theta, flatness=flat)
+            s = self.quality(obj, frame.T_world_cam, visible_fraction=prop.extras.get("visible_fraction", 1.0),
+                             area_px=prop.extras.get("area_px", float(prop.mask.sum()) if prop.mask is not None
+                                                     else 0.0))
             prop.extras["quality"] = s
             out[i] = self.evidence(true_label=obj.label, labels=labels, label_emb=label_emb, quality=s,
                                    frame_id=frame.frame_id, object_id=prop.object_id)
@@ -137,7 +150,8 @@ class SimulatedSensor:
 
     def evidence(self, *, true_label: str, labels: Sequence[str], label_emb: np.ndarray, quality: float,
                  frame_id: int, object_id: int) -> np.ndarray:
-        """f_vis = normalize(alpha e_true + (1 - alpha) e_c' + ETA (1 - s) xi), seeded by (seed, frame, object)."""
+        """f_vis = normalize(g_s (alpha e_true + (1 - alpha) e_c') + (ETA_0 + ETA (1 - s)) xi), seeded by
+        (seed, frame, object)."""
         rng = np.random.default_rng([self.seed & 0xFFFFFFFF, frame_id & 0xFFFFFFFF, object_id & 0xFFFFFFFF])
         e_true = self.encoder.encode([true_label])[0]
         s = min(max(quality, 0.0), 1.0)
@@ -150,4 +164,5 @@ class SimulatedSensor:
         else:
             e_conf = e_true
         xi = rng.standard_normal(self.dim) / math.sqrt(self.dim)
-        return l2_normalize(alpha * e_true + (1.0 - alpha) * e_conf + ETA * (1.0 - s) * xi)
+        g = S_FLOOR + (1.0 - S_FLOOR) * s
+        return l2_normalize(g * (alpha * e_true + (1.0 - alpha) * e_conf) + (ETA_0 + ETA * (1.0 - s)) * xi)

@@ -42,6 +42,7 @@ def test_vocabulary_message(perceiver: Perceiver) -> None:
     assert np.allclose(np.linalg.norm(voc.embeddings, axis=1), 1.0, atol=1e-4)
     assert voc.vocabulary_id == perceiver.vocabulary_id
     assert voc.model_id == perceiver.embedder.model_id
+    assert voc.logit_scale == pytest.approx(perceiver.params.tau)
 
 
 def test_observations_of_a_frame(perceiver: Perceiver) -> None:

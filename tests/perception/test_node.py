@@ -12,6 +12,7 @@ from common import keys as K
 from common.bus import Node
 from common.messages import Observations, Vocabulary
 from common.testing import LoopbackBus, start_service, wait_until
+from services.perception.backends import DEFAULT_TAU
 from services.perception.synthetic import synthetic_frame
 
 VOCAB = "cereal box,mug,clock,table,stapler"
@@ -43,6 +44,7 @@ def test_service_answers_frames_and_vocabulary(bus: LoopbackBus, client: Node, b
         voc = client.get(K.VOCABULARY, timeout_s=5.0)
         assert isinstance(voc, Vocabulary), proc.log_text()
         assert voc.labels == VOCAB.split(",")
+        assert voc.logit_scale == pytest.approx(DEFAULT_TAU[backend])  # the tau its label_scores use
         assert np.allclose(np.linalg.norm(voc.embeddings, axis=1), 1.0, atol=1e-4)
 
         # A bad frame (no depth at all) is rejected and counted; no observations are sent for it.

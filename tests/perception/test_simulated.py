@@ -46,10 +46,34 @@ def sensor(encoder) -> SimulatedSensor:  # type: ignore[no-untyped-def]
 LABELS = ["mug", "cup", "clock", "stapler", "cereal box"]
 
 
-def test_perfect_quality_gives_the_true_label_embedding(sensor: SimulatedSensor) -> None:
+def test_perfect_quality_is_not_the_bare_label_embedding(sensor: SimulatedSensor) -> None:
+    """s = 1: alpha = 1, g_s = 1, so f = normalize(e_true + ETA_0 xi) with |xi| ~ 1 nearly orthogonal to e_true
+    (D = 384): cos(f, e_true) ~ 1 / sqrt(1 + ETA_0^2) = 1 / sqrt(1 + 2.5^2) = 0.371, and the true label wins."""
     emb = sensor.embed_text(LABELS)
-    f = sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=1.0, frame_id=1, object_id=3)
-    assert float(f @ emb[0]) == pytest.approx(1.0, abs=1e-5)
+    fs = [sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=1.0, frame_id=fid, object_id=3)
+          for fid in range(200)]
+    cos_true = np.array([float(f @ emb[0]) for f in fs])
+    assert cos_true.mean() == pytest.approx(1.0 / np.sqrt(1.0 + 2.5**2), abs=0.02)
+    assert sum(int(np.argmax(emb @ f)) == 0 for f in fs) >= 190
+
+
+def test_calibrated_tau_gives_confident_but_not_certain_clear_views(sensor: SimulatedSensor) -> None:
+    """With the backend's calibrated tau a clear view (s = 1) is confident, q(true) in (0.6, 0.99), and a poor
+    view (s = 0.05) is close to flat (max q < 0.6) -- the paper needs several views per object."""
+    from services.perception.backends import DEFAULT_TAU
+    from services.perception.core import in_frame_belief
+
+    emb = sensor.embed_text(LABELS)
+    tau = DEFAULT_TAU["simulated"]
+
+    def mean_q(quality: float) -> np.ndarray:
+        return np.mean([in_frame_belief(sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb,
+                                                         quality=quality, frame_id=fid, object_id=4), emb, tau)[0]
+                        for fid in range(200)], axis=0)
+
+    clear, poor = mean_q(1.0), mean_q(0.05)
+    assert 0.6 < clear[0] < 0.99
+    assert poor.max() < 0.6 and poor[0] < clear[0]
 
 
 def test_evidence_is_seeded(sensor: SimulatedSensor, encoder) -> None:  # type: ignore[no-untyped-def]
@@ -66,14 +90,14 @@ def test_low_quality_confuses_text_similar_labels(sensor: SimulatedSensor) -> No
     emb = sensor.embed_text(LABELS)
     wins = {lab: 0 for lab in LABELS}
     for fid in range(300):
-        f = sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=0.05, frame_id=fid, object_id=1)
+        f = sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=0.4, frame_id=fid, object_id=1)
         wins[LABELS[int(np.argmax(emb @ f))]] += 1
     wrong = {k: v for k, v in wins.items() if k != "mug"}
     assert 0 < sum(wrong.values()) < 250  # evidence is weak but not useless
     assert max(wrong, key=wrong.get) == "cup"  # the text-closest label (cos 0.71) takes most errors
     high = [int(np.argmax(emb @ sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=0.9,
                                                 frame_id=fid, object_id=1))) for fid in range(100)]
-    assert high.count(0) == 100
+    assert high.count(0) >= 90
 
 
 def test_weaker_evidence_is_flatter(sensor: SimulatedSensor) -> None:
@@ -82,4 +106,5 @@ def test_weaker_evidence_is_flatter(sensor: SimulatedSensor) -> None:
                                                      frame_id=f, object_id=2)) for f in range(50)])
     cos_lo = np.mean([float(emb[0] @ sensor.evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=0.2,
                                                      frame_id=f, object_id=2)) for f in range(50)])
-    assert cos_hi > 0.95 > cos_lo
+    # s = 0.95: g_s (alpha ~ 1) against noise ETA_0 + ETA 0.05 = 2.65 -> cos ~ 0.35; s = 0.2: 0.28 vs 4.9 -> < 0.15
+    assert cos_hi > 0.3 > 0.15 > cos_lo
