@@ -34,12 +34,15 @@ class FrameCache:
         self._frames: OrderedDict[int, Frame] = OrderedDict()
         self._cond = threading.Condition()
         self.evicted = 0
+        self._evicted_up_to = -1  # highest frame id evicted unused: waiting for it or older ones is pointless
 
     def put(self, frame: Frame) -> None:
         with self._cond:
             self._frames[frame.frame_id] = frame
             while len(self._frames) > self.capacity:
-                del self._frames[min(self._frames)]
+                oldest = min(self._frames)
+                del self._frames[oldest]
+                self._evicted_up_to = max(self._evicted_up_to, oldest)
                 self.evicted += 1
             self._cond.notify_all()
 
@@ -48,6 +51,8 @@ class FrameCache:
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while frame_id not in self._frames:
+                if frame_id <= self._evicted_up_to and self._frames and frame_id < min(self._frames):
+                    return None  # it was here and was pushed out by newer frames (a flood): it will not come back
                 left = deadline - time.monotonic()
                 if left <= 0 or stopping.is_set():
                     return None

@@ -3,7 +3,9 @@ graph/query and the export out; a restart keeps the graph."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
+import time
 
 import numpy as np
 
@@ -11,8 +13,10 @@ from common import keys as K
 from common.bus import Node
 from common.geometry import PinholeIntrinsics, camera_pose
 from common.messages import Frame, GraphQuery, Observations, SceneGraph, ServiceStats, Vocabulary, encode
+from common.samples import sample_messages
 from common.testing import LoopbackBus, start_service, wait_until
 from services.graph.export import node_link_to_scene_graph, scene_graph_to_node_link
+from services.graph.node import FrameCache
 from services.graph.synthetic import box_surface, observation, unit
 
 LABELS = ["shelf", "mug", "clock"]
@@ -114,3 +118,15 @@ def test_graph_service_end_to_end_and_restart(bus: LoopbackBus, client: Node, tm
 
 def _empty() -> ServiceStats:
     return ServiceStats(service="graph", uptime_s=0.0, counters={})
+
+
+def test_frame_cache_does_not_wait_for_an_evicted_frame() -> None:
+    base = sample_messages()["sim/frame"]
+    cache = FrameCache(2)
+    for i in range(4):  # frames 0 and 1 are pushed out by 2 and 3
+        cache.put(dataclasses.replace(base, frame_id=i))
+    t0 = time.monotonic()
+    assert cache.wait_for(1, timeout_s=5.0, stopping=threading.Event()) is None
+    assert time.monotonic() - t0 < 0.5
+    assert cache.wait_for(3, timeout_s=0.1, stopping=threading.Event()).frame_id == 3
+    assert cache.wait_for(7, timeout_s=0.2, stopping=threading.Event()) is None  # a future id is waited for
