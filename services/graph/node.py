@@ -4,20 +4,17 @@ each frame into the PSGG core on a worker thread, publishes ``graph/update``, an
 
 from __future__ import annotations
 
-import argparse
 import logging
 import queue
-import sys
 import threading
 import time
 from collections import OrderedDict
-from pathlib import Path
 
 from common import keys as K
 from common.bus import Node
-from common.config import ConfigError, load_config
-from common.log import kv, setup_logging
+from common.log import kv
 from common.messages import Frame, GraphQuery, GraphQueryResult, Observations, SceneGraph, Vocabulary
+from common.service import service_main
 from services.graph.config import GraphConfig
 from services.graph.core import Psgg, Vocab
 from services.graph.persist import StateFormatError, dump_state, load_state, read_state, state_path, write_atomic
@@ -210,18 +207,5 @@ def run(cfg: GraphConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m services.graph [--config PATH]``."""
-    parser = argparse.ArgumentParser(prog="services.graph", description=__doc__)
-    parser.add_argument("--config", type=Path, help="YAML/JSON file with GraphConfig fields")
-    args = parser.parse_args(argv)
-    try:
-        cfg = load_config(GraphConfig, path=args.config)
-    except ConfigError as exc:
-        print(f"graph: bad configuration: {exc}", file=sys.stderr)
-        raise SystemExit(2) from exc
-    setup_logging("graph", level=cfg.log_level, json_lines=cfg.log_json)
-    try:
-        run(cfg)
-    except StateFormatError as exc:
-        log.error("cannot load the graph state", extra=kv(error=str(exc)))
-        raise SystemExit(2) from exc
+    """``python -m services.graph [--config PATH]``: exit code 2 on a bad configuration or input file."""
+    service_main("graph", GraphConfig, run, argv=argv, description=__doc__, fatal=(StateFormatError,))

@@ -10,14 +10,13 @@ Writes are atomic (temp file in the same folder, fsync, ``os.replace``).
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import msgpack
 import numpy as np
 
+from common.fileio import atomic_write_bytes
 from services.graph.core import ObjectNode, Psgg, Vocab
 from services.graph.params import PsggParams
 
@@ -131,17 +130,7 @@ def state_path(state_dir: str | Path) -> Path:
 
 def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically: a reader sees the old file or the new one, never a torn one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, data)
 
 
 def read_state(path: Path) -> bytes | None:

@@ -3,16 +3,15 @@ perception/vocabulary queryable."""
 
 from __future__ import annotations
 
-import argparse
-import sys
+import logging
 import threading
 import time
 
 from common import keys as K
 from common.bus import Node
-from common.config import ConfigError, load_config
-from common.log import kv, setup_logging
+from common.log import kv
 from common.messages import Frame, GroundTruth, Observations
+from common.service import service_main
 
 from .backends import build_perceiver
 from .config import PerceptionConfig
@@ -83,7 +82,7 @@ class PerceptionWorker:
 
 def run(cfg: PerceptionConfig) -> None:
     """Load the backend, then serve until SIGTERM/SIGINT."""
-    log = setup_logging("perception", level=cfg.log_level, json_lines=cfg.log_json)
+    log = logging.getLogger("scout.perception")
     t0 = time.monotonic()
     perceiver = build_perceiver(cfg)
     log.info("backend ready", extra=kv(backend=cfg.backend, model_id=perceiver.embedder.model_id,
@@ -100,13 +99,5 @@ def run(cfg: PerceptionConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m services.perception [--config PATH]``."""
-    parser = argparse.ArgumentParser(prog="python -m services.perception", description=__doc__)
-    parser.add_argument("--config", help="YAML or JSON file with PerceptionConfig fields")
-    args = parser.parse_args(argv)
-    try:
-        cfg = load_config(PerceptionConfig, path=args.config)
-    except ConfigError as exc:
-        print(f"perception: bad configuration: {exc}", file=sys.stderr)
-        sys.exit(2)
-    run(cfg)
+    """``python -m services.perception [--config PATH]``: exit code 2 on a bad configuration or input file."""
+    service_main("perception", PerceptionConfig, run, argv=argv, description=__doc__)

@@ -7,13 +7,9 @@ and ``graph/state``; publishes ``planner/goal`` and ``mission/status``. Missions
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
-import os
 import queue
-import sys
-import tempfile
 import threading
 import time
 from collections import OrderedDict
@@ -21,8 +17,8 @@ from pathlib import Path
 
 from common import keys as K
 from common.bus import Node
-from common.config import ConfigError, load_config
-from common.log import kv, setup_logging
+from common.fileio import atomic_write_bytes
+from common.log import kv
 from common.messages import (
     Goal,
     GoalResult,
@@ -32,6 +28,7 @@ from common.messages import (
     RobotDescription,
     SceneGraph,
 )
+from common.service import service_main
 from services.planner.config import METHODS, PlannerConfig
 from services.planner.mission import Mission, run_mission
 
@@ -43,17 +40,7 @@ STATE_FILE = "mission_state.json"
 
 def write_state(path: Path, state: dict[str, object]) -> None:
     """Write the mission state atomically (temp file, fsync, rename): a reader never sees a torn file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, json.dumps(state).encode())
 
 
 def read_state(path: Path) -> dict[str, object] | None:
@@ -337,14 +324,5 @@ def run(cfg: PlannerConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m services.planner [--config PATH]``."""
-    parser = argparse.ArgumentParser(prog="services.planner", description="SCOUT planner (UGT / lawnmower)")
-    parser.add_argument("--config", help="YAML or JSON file with PlannerConfig fields")
-    args = parser.parse_args(argv)
-    try:
-        cfg = load_config(PlannerConfig, path=args.config)
-    except (ConfigError, OSError) as exc:
-        print(f"planner: bad configuration: {exc}", file=sys.stderr)
-        sys.exit(2)
-    setup_logging("planner", level=cfg.log_level, json_lines=cfg.log_json)
-    run(cfg)
+    """``python -m services.planner [--config PATH]``: exit code 2 on a bad configuration or input file."""
+    service_main("planner", PlannerConfig, run, argv=argv, description="SCOUT planner (UGT / lawnmower)")

@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
-import os
-import sys
-import tempfile
 from pathlib import Path
 
 from common import keys as K
 from common.bus import Mailbox, Node
-from common.config import ConfigError, load_config
-from common.log import kv, setup_logging
+from common.fileio import atomic_write_bytes
+from common.log import kv
+from common.service import service_main
 from services.sim.config import SimConfig
 from services.sim.core import Simulator
 from services.sim.mapio import MapError, load_ros_map
@@ -26,17 +23,7 @@ STATE_FILE = "sim_state.json"
 
 def save_state(path: Path, sim: Simulator) -> None:
     """Write the sim's resumable state atomically (temp file, fsync, rename): a reader never sees a torn file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(sim.state(), f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, json.dumps(sim.state()).encode())
 
 
 def load_state(path: Path, sim: Simulator) -> bool:
@@ -128,19 +115,6 @@ def run(cfg: SimConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m services.sim [--config PATH]``: exit code 2 on a bad config, scene or map file."""
-    parser = argparse.ArgumentParser(prog="python -m services.sim", description="SCOUT simulator service")
-    parser.add_argument("--config", help="YAML/JSON config file (SimConfig fields)")
-    args = parser.parse_args(argv)
-    try:
-        cfg = load_config(SimConfig, path=args.config)
-    except ConfigError as exc:
-        print(f"sim: bad configuration: {exc}", file=sys.stderr)
-        sys.exit(2)
-    setup_logging("sim", level=cfg.log_level, json_lines=cfg.log_json)
-    try:
-        run(cfg)
-    except (ScenarioError, MapError) as exc:
-        log.error("cannot start", extra=kv(error=str(exc)))
-        print(f"sim: {exc}", file=sys.stderr)
-        sys.exit(2)
+    """``python -m services.sim [--config PATH]``: exit code 2 on a bad configuration or input file."""
+    service_main("sim", SimConfig, run, argv=argv, description="SCOUT simulator service",
+                 fatal=(ScenarioError, MapError))
