@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -13,6 +14,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from common.messages import GroundTruth, MissionStatus, OccupancyMap
+
+
+def _legend(ax: plt.Axes, **kwargs: object) -> None:
+    if ax.get_legend_handles_labels()[0]:  # an empty run has nothing to label
+        ax.legend(**kwargs)
 
 
 def plot_entropy(series: Mapping[str, Sequence[MissionStatus]], path: Path, *, title: str = "") -> Path:
@@ -27,7 +33,7 @@ def plot_entropy(series: Mapping[str, Sequence[MissionStatus]], path: Path, *, t
     ax.set_xlabel("observations")
     ax.set_ylabel("node entropy H [nats]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
     if title:
         ax.set_title(title)
     fig.tight_layout()
@@ -45,15 +51,19 @@ def plot_entropy_bands(runs: Mapping[str, Sequence[Sequence[MissionStatus]]], pa
             continue
         grid = np.full((len(trials), length), np.nan)
         for k, statuses in enumerate(trials):
-            values = [s.mean_entropy for s in statuses]
+            # Steps before the first node exists have no entropy to show (0 would read as "certain").
+            values = [s.mean_entropy if s.n_nodes > 0 else np.nan for s in statuses]
             grid[k, : len(values)] = values
-        steps = np.arange(1, length + 1)
-        ax.plot(steps, np.nanmean(grid, axis=0), color=f"C{i}", label=f"{method} (mean of {len(trials)})")
-        ax.fill_between(steps, np.nanmin(grid, axis=0), np.nanmax(grid, axis=0), color=f"C{i}", alpha=0.2)
+        steps = np.arange(0, length)  # statuses start with step 0 (mission started)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns before the first node
+            mean, lo, hi = np.nanmean(grid, axis=0), np.nanmin(grid, axis=0), np.nanmax(grid, axis=0)
+        ax.plot(steps, mean, color=f"C{i}", label=f"{method} (mean of {len(trials)})")
+        ax.fill_between(steps, lo, hi, color=f"C{i}", alpha=0.2)
     ax.set_xlabel("observations")
     ax.set_ylabel("mean node entropy [nats]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
     if title:
         ax.set_title(title)
     fig.tight_layout()
@@ -94,7 +104,7 @@ def plot_trajectory(
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.legend(fontsize=7, loc="upper right")
+    _legend(ax, fontsize=7, loc="upper right")
     if title:
         ax.set_title(title)
     fig.tight_layout()
@@ -116,7 +126,7 @@ def plot_f1(series: Mapping[str, Sequence[tuple[int, float, float]]], path: Path
     ax.set_ylabel("F1")
     ax.set_ylim(0, 1.05)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
     if title:
         ax.set_title(title)
     fig.tight_layout()
