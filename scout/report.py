@@ -30,6 +30,16 @@ def f1_over_observations(record: MissionRecord, truth: GroundTruth) -> list[tupl
     return points
 
 
+def f1_at_observations(points: list[tuple[int, float, float]], counts: tuple[int, ...]) -> dict[str, float]:
+    """Node and edge F1 after ``n`` observations; a mission that ended earlier keeps its final graph."""
+    out: dict[str, float] = {}
+    for n in counts:
+        upto = [p for p in points if p[0] <= n]
+        if upto:
+            out[f"node_f1@{n}"], out[f"edge_f1@{n}"] = upto[-1][1], upto[-1][2]
+    return out
+
+
 def mission_summary(
     *, statuses: list[MissionStatus], graph: SceneGraph | None, truth: GroundTruth | None, **labels: Any
 ) -> dict[str, Any]:
@@ -69,6 +79,7 @@ def write_mission_outputs(
             metrics["final"] = score_graph(graph, truth).as_dict()
         f1 = f1_over_observations(record, truth)
         metrics["f1_over_observations"] = f1
+        summary.update(f1_at_observations(f1, (10, 20, 30)))
         plots.plot_f1({labels.get("method", "mission"): f1}, out_dir / "f1.png", title="F1 against observations")
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))

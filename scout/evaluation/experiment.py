@@ -30,6 +30,7 @@ PAPER_TABLE = {
     ("challenging", "lawnmower"): (0.72, 0.74, 0.54, 0.27),
 }
 METRICS = ("node_precision", "node_recall", "edge_precision", "edge_recall")
+F1_AT = ("node_f1@10", "node_f1@20", "node_f1@30")
 
 
 @dataclass(kw_only=True)
@@ -55,7 +56,7 @@ def aggregate(trials: Sequence[Trial]) -> list[dict[str, Any]]:
         group = [t for t in trials if (t.scenario, t.method) == (scenario, method)]
         row: dict[str, Any] = {"scenario": scenario, "method": method, "trials": len(group),
                                "seeds": [t.seed for t in group]}
-        for metric in (*METRICS, "observations", "path_length_m", "mean_entropy", "max_entropy", "coverage"):
+        for metric in (*METRICS, *F1_AT, "observations", "path_length_m", "mean_entropy", "max_entropy", "coverage"):
             vals = [t.summary[metric] for t in group if metric in t.summary]
             row[metric], row[f"{metric}_std"] = _mean_std(vals)
         row["converged"] = sum(bool(t.summary.get("converged")) for t in group)
@@ -80,6 +81,12 @@ def table_markdown(rows: Sequence[dict[str, Any]], *, perception: str, command: 
         paper_txt = " / ".join(f"{v:.2f}" for v in paper) if paper else "-"
         lines.append(f"| {r['scenario']} | {r['method']} | {' | '.join(cells)} | {r['observations']:.1f} | "
                      f"{r['path_length_m']:.1f} | {r['converged']}/{r['trials']} | {paper_txt} |")
+    lines += ["", "Node F1 after a given number of observations (mean over trials; a mission that converged earlier "
+              "keeps its final graph):", "", "| Scenario | Method | " + " | ".join(f"@{k.split('@')[1]}" for k in F1_AT)
+              + " |", "|---|---|" + "---|" * len(F1_AT)]
+    for r in rows:
+        lines.append(f"| {r['scenario']} | {r['method']} | "
+                     + " | ".join("-" if np.isnan(r[k]) else f"{r[k]:.2f}" for k in F1_AT) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -19,7 +19,8 @@ def fake_run(scenario: str, method: str, seed: int, _out: Path) -> tuple[dict, l
     p = 0.5 + 0.1 * seed if method == "scout" else 0.4
     return ({"node_precision": p, "node_recall": p, "edge_precision": p, "edge_recall": p, "observations": 3,
              "path_length_m": 2.0, "mean_entropy": 0.5, "max_entropy": 1.0, "coverage": 0.9,
-             "converged": seed == 0}, [status(1, 1.0), status(2, 0.7), status(3, 0.5)])
+             "converged": seed == 0, "node_f1@10": 0.3 + 0.1 * seed, "node_f1@20": 0.9},
+            [status(1, 1.0), status(2, 0.7), status(3, 0.5)])
 
 
 def test_mean_and_spread_over_trials(tmp_path: Path) -> None:
@@ -35,6 +36,7 @@ def test_mean_and_spread_over_trials(tmp_path: Path) -> None:
     table = (tmp_path / "results.md").read_text()
     assert "| simple | scout | 0.60 ± 0.08 |" in table
     assert "1.00 / 1.00 / 1.00 / 0.62" in table  # the paper's row beside ours
+    assert "| simple | scout | 0.40 | 0.90 | - |" in table  # F1 after 10 and 20 observations; none after 30
     assert (tmp_path / "entropy_simple.png").stat().st_size > 0
     assert (tmp_path / "results.csv").read_text().count("\n") == 3
 

@@ -30,6 +30,7 @@ def test_scout_run_writes_graph_metrics_and_plots(tmp_path: Path) -> None:
     assert final["nodes"]["n_gt"] == 13  # the paper's scene: 10 on the shelf, shelf, container, lamp
     assert 0.0 < final["nodes"]["recall"] <= 1.0
     assert [p[0] for p in metrics["f1_over_observations"]] == [1, 2, 3]
+    assert summary["node_f1@10"] == metrics["f1_over_observations"][-1][1]  # ended at 3: final graph counts
     graph = nx.node_link_graph(json.loads((out / "graph.json").read_text()), edges="edges")
     assert graph.number_of_nodes() == summary["nodes"]
     for name in ("entropy.png", "trajectory.png", "f1.png", "mission.jsonl", "ground_truth.json", "mission.mcap"):
