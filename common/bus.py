@@ -178,7 +178,8 @@ class TypedPublisher(Generic[M]):
 
     @property
     def has_subscribers(self) -> bool:
-        return bool(self._pub.matching_status.matching)
+        # The stub types matching_status as bool; at run time it is a MatchingStatus (always truthy) with .matching.
+        return bool(self._pub.matching_status.matching)  # type: ignore[attr-defined]
 
 
 class Node:

@@ -43,7 +43,7 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     origin = get_origin(tp)
     if value is None:
         return None
-    if dataclasses.is_dataclass(tp):
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         if not isinstance(value, Mapping):
             raise ConfigError(f"{where}: expected a section (mapping), got {value!r}")
         return _build(tp, value, where)
@@ -110,7 +110,7 @@ def _env_overrides(cls: type, env: Mapping[str, str], prefix: str) -> dict[str, 
     for f in dataclasses.fields(cls):
         tp = _unwrap_optional(hints[f.name])
         key = prefix + f.name.upper()
-        if dataclasses.is_dataclass(tp):
+        if dataclasses.is_dataclass(tp) and isinstance(tp, type):
             nested = _env_overrides(tp, env, key + "__")
             if nested:
                 out[f.name] = nested

@@ -70,7 +70,7 @@ class PinholeIntrinsics:
         )
 
 
-def pose_from_rt(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+def pose_from_rt(R: np.ndarray, t: np.ndarray | list[float]) -> np.ndarray:
     """4x4 transform from a 3x3 rotation and a translation."""
     T = np.eye(4)
     T[:3, :3] = R

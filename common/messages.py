@@ -88,7 +88,7 @@ M = TypeVar("M")
 def _to_wire(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         arr = np.ascontiguousarray(value)
-        return {"dtype": arr.dtype.name, "shape": list(arr.shape), "data": memoryview(arr).cast("B")}
+        return {"dtype": arr.dtype.name, "shape": list(arr.shape), "data": arr.data.cast("B")}  # no copy
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: _to_wire(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, (list, tuple)):
@@ -207,7 +207,7 @@ def _value_from_wire(raw: Any, tp: Any, meta: dict[str, Any], path: str) -> Any:
             _value_from_wire(k, key_tp, {}, f"{path}.<key>"): _value_from_wire(v, val_tp, {}, f"{path}.{k}")
             for k, v in raw.items()
         }
-    if dataclasses.is_dataclass(tp):
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         return _dataclass_from_wire(raw, tp, path)
     raise TypeError(f"{path}: unsupported field type {tp!r} in message definition")
 

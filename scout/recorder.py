@@ -119,7 +119,8 @@ def wait_for_subscribers(node: Node, keys: Iterable[str], *, timeout_s: float) -
     try:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and not node.stopping.is_set():
-            if any(p.matching_status.matching for p in pubs):
+            # matching_status is typed bool in the stub but is a MatchingStatus at run time (see TypedPublisher).
+            if any(p.matching_status.matching for p in pubs):  # type: ignore[attr-defined]
                 return True
             time.sleep(0.05)
         return False

@@ -122,7 +122,7 @@ def run_experiment(
     on_progress: Callable[[str], None] = print,
 ) -> list[Trial]:
     """Run every (scenario, method, seed) mission through ``run_one`` and collect the trials."""
-    trials = []
+    trials: list[Trial] = []
     total = len(scenarios) * len(methods) * len(seeds)
     for scenario in scenarios:
         for seed in seeds:
