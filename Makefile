@@ -35,7 +35,8 @@ test: setup
 	$(BIN)/python -m pytest
 
 lint: setup
-	$(BIN)/ruff check common services tests bench
+	$(BIN)/ruff check common services scout tests bench deploy
+	$(BIN)/mypy common scout
 
 bench: setup
 	for b in transport sim perception graph planner; do $(BIN)/python bench/$$b.py || exit 1; done
