@@ -25,6 +25,7 @@ import json
 import math
 import time
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 
@@ -210,6 +211,152 @@ def match(pred_masks: list[np.ndarray], seg: np.ndarray, ids: list[int]) -> dict
     return out
 
 
+VARIANTS = {  # name -> ConSEEmbedder options (label-method comparison, --labels)
+    "baseline": {},
+    "prompts": {"prompt_templates": True},
+    "mean": {"visual_calibration": "mean"},
+    "prior": {"visual_calibration": "prior"},
+    "prompts+mean": {"prompt_templates": True, "visual_calibration": "mean"},
+    "prompts+prior": {"prompt_templates": True, "visual_calibration": "prior"},
+    "cslsvis": {"csls_visual": True},
+    "mean+cslsvis": {"visual_calibration": "mean", "csls_visual": True},
+    "mean+cslsvis w=1": {"visual_calibration": "mean", "csls_visual": True, "w": 1.0},
+    "baseline w=1": {"w": 1.0},
+    "prompts w=1": {"prompt_templates": True, "w": 1.0},
+    "mean w=1": {"visual_calibration": "mean", "w": 1.0},
+    "prompts+mean w=1": {"prompt_templates": True, "visual_calibration": "mean", "w": 1.0},
+    "prior w=1": {"visual_calibration": "prior", "w": 1.0},
+}
+
+
+def collect(args: argparse.Namespace, *, seed: int, all_proposals: bool) -> dict[str, list]:
+    """Seeded random views of every scene through the embedded backend (current config): per-frame ms, per
+    prediction (matched or not, share of its pixels on room background = walls/floor, seg id -1) and, per matched
+    instance (every proposal with ``all_proposals``), the ImageNet probabilities of its box and masked crops."""
+    encoder = MiniLMEncoder()
+    rows: dict[str, list] = defaultdict(list)
+    for si, scene in enumerate(args.scenes.split(",")):
+        scen = load_scenario(scene)
+        world = World.from_scenario(scen)
+        try:
+            objs = {o.object_id: o for o in world.ground_truth().objects}
+            vocab = list(scen.vocabulary)
+            rows["vocab"].append(vocab)
+            p = build_perceiver(PerceptionConfig(backend="embedded", vocabulary=vocab,
+                                                 drop_wall_fragments=not args.keep_walls), encoder=encoder)
+            e = p.embedder
+            for vi, pose in enumerate(random_viewpoints(world, args.views, seed=seed + 1000 * si)):
+                r = world.render(world.camera_pose_for(pose))
+                seg = r.segmentation
+                present = [int(i) for i in np.unique(seg) if i >= 0]
+                frame = Frame(frame_id=vi, goal_id=0, stamp_s=float(vi), T_world_cam=r.T_world_cam,
+                              intrinsics=r.intrinsics, rgb=r.rgb, depth=r.depth, segmentation=seg)
+                t0 = time.perf_counter()
+                obs = p.process(frame)
+                rows["ms"].append(1000 * (time.perf_counter() - t0))
+                masks = []
+                for o in obs.observations:
+                    m = np.zeros(seg.shape, bool)
+                    x0, y0, x1, y1 = o.bbox_xyxy.tolist()
+                    m[y0:y1, x0:x1] = o.mask
+                    masks.append(m)
+                mt = match(masks, seg, present)
+                for i, m in enumerate(masks):
+                    rows["pred"].append((si, vi, int(i in mt), float((seg[m] < 0).mean())))
+                    if i not in mt and not all_proposals:
+                        continue
+                    crop, masked = crop_pair(r.rgb, m, tuple(obs.observations[i].bbox_xyxy.tolist()),
+                                             margin=e.crop_margin)  # type: ignore[attr-defined]
+                    rows["pc"].append(e.probabilities(crop))  # type: ignore[attr-defined]
+                    rows["pm"].append(e.probabilities(masked))  # type: ignore[attr-defined]
+                    o = objs[mt[i][0]] if i in mt else None
+                    rows["inst"].append((si, vi, vocab.index(o.label) if o and o.label in vocab else -1,
+                                         int(o is not None and o.kind == "object")))
+                print(f"{scene} view {vi}: {len(masks)} predictions, {len(mt)} matched, {rows['ms'][-1]:.0f} ms",
+                      flush=True)
+        finally:
+            world.close()
+    return rows
+
+
+def make_prior(args: argparse.Namespace) -> None:
+    """Write assets/embedded_visual_prior.npz: top-T probabilities of both crops of every embedded proposal."""
+    from services.perception.embedded import PRIOR_PATH
+
+    rows = collect(args, seed=args.seed, all_proposals=True)
+    k = 10
+    pc, pm = np.array(rows["pc"]), np.array(rows["pm"])
+    ic, im = np.argsort(-pc, axis=1)[:, :k], np.argsort(-pm, axis=1)[:, :k]
+    cmd = (f"bench/perception.py --make-prior --views {args.views} --seed {args.seed} --scenes {args.scenes}")
+    np.savez_compressed(PRIOR_PATH, idx_crop=ic.astype(np.int16), p_crop=np.take_along_axis(pc, ic, 1).astype(
+        np.float32), idx_masked=im.astype(np.int16), p_masked=np.take_along_axis(pm, im, 1).astype(np.float32),
+        command=np.array(cmd))
+    print(json.dumps({"prior_path": str(PRIOR_PATH), "proposals": len(pc), "command": cmd}))
+
+
+def label_report(args: argparse.Namespace) -> None:
+    """Label methods (VARIANTS) on the same matched instances of seeded random views of both scenes: top-1 and the
+    labels that absorb others (hubs), on even views (dev) and odd views (held out); plus precision, background
+    false positives and ms/frame of the current detector."""
+    from services.perception.calibration import fit_temperature
+
+    if args.cache and Path(args.cache).exists():
+        with np.load(args.cache, allow_pickle=False) as z:
+            rows = {k: z[k] for k in ("inst", "pc", "pm", "pred", "ms")}
+            rows["vocab"] = json.loads(str(z["vocab"]))
+    else:
+        rows = collect(args, seed=args.seed, all_proposals=False)
+        if args.cache:
+            np.savez_compressed(args.cache, **{k: np.array(rows[k]) for k in ("inst", "pc", "pm", "pred", "ms")},
+                                vocab=np.array(json.dumps(rows["vocab"])))
+    encoder = MiniLMEncoder()
+    inst = np.array(rows["inst"])
+    pc, pm = np.array(rows["pc"]), np.array(rows["pm"])
+    pred = np.array(rows["pred"])
+    keep = inst[:, 2] >= 0
+    w0 = 0.75  # the fusion weight the masked crop's probabilities were computed for (both crops are stored)
+    out: dict = {"views_per_scene": args.views, "seed": args.seed,
+                 "precision": float(pred[:, 2].mean()), "predictions": len(pred),
+                 "false_pos_mostly_background": int(((pred[:, 2] == 0) & (pred[:, 3] > 0.5)).sum()),
+                 "median_ms": float(np.median(rows["ms"])), "variants": {}}
+    for name, opts in VARIANTS.items():
+        opts = dict(opts)
+        w = float(opts.pop("w", w0))
+        e = ConSEEmbedder(encoder=encoder, fusion_weight_crop=w, **opts)
+        res: dict = {}
+        cos_rows = []
+        for j in range(len(inst)):
+            vocab = rows["vocab"][inst[j, 0]]
+            E = e.embed_text(vocab)
+            f = e.to_visual(e.fused(pc[j], pm[j], w))
+            cos_rows.append(E @ f)
+        for split, sel in (("dev", keep & (inst[:, 1] % 2 == 0)), ("heldout", keep & (inst[:, 1] % 2 == 1))):
+            objs = sel & (inst[:, 3] == 1)
+            ok = [int(np.argmax(cos_rows[j])) == inst[j, 2] for j in np.flatnonzero(objs)]
+            absorbed: dict[str, int] = defaultdict(int)
+            for j in np.flatnonzero(objs):
+                vocab = rows["vocab"][inst[j, 0]]
+                k = int(np.argmax(cos_rows[j]))
+                if k != inst[j, 2]:
+                    absorbed[vocab[k]] += 1
+            hubs = sorted(absorbed.items(), key=lambda kv: -kv[1])[:4]
+            res[split] = {"top1_objects": float(np.mean(ok)) if ok else 0.0, "n": len(ok),
+                          "top1_all": float(np.mean([int(np.argmax(cos_rows[j])) == inst[j, 2]
+                                                     for j in np.flatnonzero(sel)])),
+                          "hubs": hubs}
+        dev = np.flatnonzero(keep & (inst[:, 1] % 2 == 0))
+        same = all(len(cos_rows[j]) == len(cos_rows[dev[0]]) for j in dev)
+        if same and len(dev):
+            res["tau_dev"] = fit_temperature(np.stack([cos_rows[j] for j in dev]), inst[dev, 2])
+        out["variants"][name] = res
+        print(f"{name:16s} dev top1 {res['dev']['top1_objects']:.3f} (n={res['dev']['n']}) held-out "
+              f"{res['heldout']['top1_objects']:.3f} (n={res['heldout']['n']}) hubs(held-out) "
+              f"{res['heldout']['hubs']}", flush=True)
+    print(f"precision {out['precision']:.3f} ({out['predictions']} predictions), background FPs "
+          f"{out['false_pos_mostly_background']}, median {out['median_ms']:.0f} ms/frame")
+    print(json.dumps(out))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--views", type=int, default=None, help="viewpoints per scene (default 20, --calibrate 40)")
@@ -220,7 +367,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="viewpoint seed of --calibrate")
     ap.add_argument("--legacy-sensor", action="store_true",
                     help="simulated: the sensor model without noise floor (ETA 0.8, ETA_0 0, S_FLOOR 1)")
+    ap.add_argument("--labels", action="store_true", help="label methods on random views, dev/held-out split")
+    ap.add_argument("--keep-walls", action="store_true", help="--labels: wall-fragment filter off (before)")
+    ap.add_argument("--cache", default=None, help="--labels: npz of the collected views (reused if it exists)")
+    ap.add_argument("--make-prior", action="store_true", help="write assets/embedded_visual_prior.npz")
     args = ap.parse_args()
+    if args.labels or args.make_prior:
+        args.views = args.views or 30
+        (label_report if args.labels else make_prior)(args)
+        return
     if args.legacy_sensor:  # the simulated sensor model before its noise floor (for the before/after figures)
         from services.perception import simulated
 

@@ -6,8 +6,10 @@ from .config import PerceptionConfig
 from .core import Perceiver, PipelineParams
 from .text import MiniLMEncoder
 
-#: Measured best f_vis fusion weight per backend (bench/perception.py; the simulated sensor ignores it).
-DEFAULT_FUSION_WEIGHT = {"embedded": 0.75, "openvocab": 0.5, "simulated": 0.5}
+#: f_vis fusion weight per backend (bench/perception.py; the simulated sensor ignores it). embedded: 1.0, one
+#: classifier pass per proposal (~25% less time per frame) for -0.4 point held-out object top-1 against 0.75
+#: (docs/perception.md, "Label hubness, wall fragments, time").
+DEFAULT_FUSION_WEIGHT = {"embedded": 1.0, "openvocab": 0.5, "simulated": 0.5}
 
 #: Calibrated temperature tau of q(c) = softmax(tau cos(f_vis, e_c)) per backend: temperature scaling (Guo et al.
 #: 2017, minimum NLL of the true label) on matched instances of rendered frames, fitted by
@@ -59,8 +61,10 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
 
     ssd = SSDDetector(score_threshold=cfg.ssd_score_threshold) if cfg.use_ssd else None
     proposer = DepthProposer(min_mask_pixels=cfg.min_mask_pixels, max_instance_extent_m=cfg.max_instance_extent_m,
-                             max_depth_m=cfg.max_depth_m, ssd=ssd, propose_structures=cfg.propose_structures)
+                             max_depth_m=cfg.max_depth_m, ssd=ssd, propose_structures=cfg.propose_structures,
+                             drop_wall_fragments=cfg.drop_wall_fragments)
     emb = ConSEEmbedder(encoder=encoder, top_k=cfg.conse_top_k, center=cfg.center_text_space, csls=cfg.csls,
-                        crop_margin=cfg.crop_margin)
+                        crop_margin=cfg.crop_margin, prompt_templates=cfg.prompt_templates,
+                        visual_calibration=cfg.visual_calibration, fusion_weight_crop=params.fusion_weight_crop)
     return Perceiver(backend="embedded", labels=cfg.vocabulary, detector=proposer, segmenter=proposer, embedder=emb,
                      params=params)

@@ -77,6 +77,12 @@ class PerceptionConfig:
     csls: bool = True
     #: Largest extent (m) an instance may have; bigger clusters are structure (walls, furniture sides).
     max_instance_extent_m: float = 0.9
+    #: Drop proposals that are fragments of large vertical planes (walls), see embedded.vertical_plane_fragment.
+    drop_wall_fragments: bool = True
+    #: Label-side calibration of the embedded ConSE: prompt templates for every text (CLIP's zero-shot recipe).
+    prompt_templates: bool = False
+    #: Image-side calibration from the stored visual prior: none | mean (subtract mu_vis) | prior (p / pbar).
+    visual_calibration: str = "none"
     #: Class-agnostic proposals of supporting structures (furniture: regions around the removed support planes).
     propose_structures: bool = True
     #: Context margin around the box crop, as a fraction of the box size.
@@ -120,6 +126,8 @@ class PerceptionConfig:
         for name in ("min_confidence", "ssd_score_threshold", "box_threshold", "text_threshold"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.visual_calibration not in ("none", "mean", "prior"):
+            raise ValueError(f"visual_calibration must be none, mean or prior, got {self.visual_calibration!r}")
         if self.conse_top_k < 1:
             raise ValueError(f"conse_top_k must be >= 1, got {self.conse_top_k}")
         if self.max_depth_m <= 0 or self.max_instance_extent_m <= 0 or self.crop_margin < 0:

@@ -159,11 +159,14 @@ def dbscan_labels(points: np.ndarray, *, eps_m: float, min_points: int) -> np.nd
     core_ids = np.flatnonzero(core)
     _, dense = np.unique(comp[core_ids], return_inverse=True)
     labels[core_ids] = dense
-    # Border points: attach to the cluster of any core neighbour.
-    for a, b in pairs[core[pairs[:, 0]] ^ core[pairs[:, 1]]] if len(pairs) else []:
-        c, o = (a, b) if core[a] else (b, a)
-        if labels[o] < 0:
-            labels[o] = labels[c]
+    # Border points: attach to the cluster of their first core neighbour (in pair order), vectorised.
+    if len(pairs):
+        bp = pairs[core[pairs[:, 0]] ^ core[pairs[:, 1]]]
+        a_core = core[bp[:, 0]]
+        c = np.where(a_core, bp[:, 0], bp[:, 1])
+        o = np.where(a_core, bp[:, 1], bp[:, 0])
+        _, first = np.unique(o, return_index=True)
+        labels[o[first]] = labels[c[first]]
     return labels
 
 

@@ -6,7 +6,11 @@ Detector + segmenter (class-agnostic, finds objects no closed-set detector knows
      tops) are found from a 1 cm height histogram, and the upward-facing pixels at those heights are removed;
   3. depth discontinuities (|dz| > max(DZ_ABS, DZ_REL z) between neighbours) cut the image into smooth pieces;
   4. 4-connected components of what is left are the instances; pieces larger than ``max_instance_extent_m``
-     (walls, furniture sides) or smaller than ``min_mask_pixels`` are dropped;
+     (walls, furniture sides) or smaller than ``min_mask_pixels`` are dropped, and so are fragments of large
+     vertical planes (``vertical_plane_fragment``: a planar, vertical piece whose plane, i.e. the pixels of the
+     whole frame within PLANE_TOL_M of it with a parallel normal, extends beyond ``max_instance_extent_m`` and
+     nothing is seen behind it: the room's walls seen between or around furniture and objects, cut into small
+     pieces by what stands before them);
   5. optionally, SSD-MobileNet-v2 COCO boxes that no proposal explains add a proposal (foreground pixels of the
      box near its median depth);
   6. supporting structures (furniture), class-agnostic: 4-connected components of the depth-edge-cut pixels above
@@ -28,6 +32,17 @@ Hubness correction (CSLS, Conneau et al. ICLR 2018): some labels ("container", "
   gets one more coordinate: f_vis = normalize([f, BETA]), e_c = normalize([e_c, -r_c / BETA]), so that
   cos(f_vis, e_c) is proportional to cos(f, e_c) - r_c (up to the per-label norm sqrt(1 + r_c^2 / BETA^2)).
   D is then 385; f_text uses the same map.
+Prompt templates (``prompt_templates``, as CLIP's zero-shot recipe, Radford et al. 2021): every text, ImageNet
+  class names and vocabulary labels alike, is embedded as the normalised mean over PROMPT_TEMPLATES ("a photo of
+  a {}." ...), so both sides of the cosine are the same kind of sentence.
+Visual prior (``visual_calibration``), estimated once on proposals of many random rendered views and stored as
+  ``assets/embedded_visual_prior.npz`` (top-T ImageNet probabilities of the box and masked crops of every
+  proposal; made by ``bench/perception.py --make-prior``):
+  "mean": f = normalize(f_fused - mu_vis), mu_vis the mean fused ConSE vector of those proposals (removes the
+          direction every rendered crop shares, the image-side analogue of centring the text space);
+  "prior": p'_i = (p_i / (pbar_i + EPS_PRIOR)) / Z, pbar the mean probability of the proposals (the classifier's
+          prior on this renderer), i.e. "Calibrate before use" (Zhao et al. ICML 2021: W = diag(p_cf)^-1) with the
+          average proposal as the content-free input.
 """
 
 from __future__ import annotations
@@ -55,6 +70,24 @@ STRUCT_MARGIN_M = 0.04  # a structure's prism: footprint and top of its support 
 CLASSIFIER_SIZE = 280
 HUB_BETA = 0.5  # weight of the hubness coordinate (small: keeps cos(f_vis, f_vis') close to the ConSE cosine)
 CSLS_K = 5
+PROMPT_TEMPLATES = ("a photo of a {}.", "a photo of the {}.", "a close-up photo of a {}.", "a photo of a small {}.",
+                    "a rendering of a {}.")
+EPS_PRIOR = 1e-3
+PRIOR_PATH = Path(__file__).resolve().parent / "assets" / "embedded_visual_prior.npz"
+
+
+def load_visual_prior(path: Path = PRIOR_PATH) -> dict[str, np.ndarray]:
+    """The stored proposal statistics: ``idx_crop``/``p_crop``/``idx_masked``/``p_masked`` (N, T) top-T ImageNet
+    classes and probabilities of N proposals' two crops (no pickle)."""
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in ("idx_crop", "p_crop", "idx_masked", "p_masked")}
+
+
+def dense_probs(idx: np.ndarray, p: np.ndarray, n_classes: int = 1000) -> np.ndarray:
+    """(N, n_classes) probabilities from top-T indices and values (the rest 0)."""
+    out = np.zeros((len(idx), n_classes), dtype=np.float32)
+    np.put_along_axis(out, idx.astype(np.int64), p.astype(np.float32), axis=1)
+    return out
 
 
 def models_dir() -> Path:
@@ -125,12 +158,56 @@ def support_plane_heights(heights: np.ndarray, *, min_count: int, bin_m: float =
     return out
 
 
+VERT_NORMAL_Z = 0.3  # |n_z| below this counts as a vertical surface
+PLANAR_SHARE = 0.8  # share of a piece's pixels whose normal is within ~18 deg of its median normal: planar
+COPLANAR_COS = 0.95
+BEYOND_M = 0.05
+BEYOND_SHARE = 0.01
+
+
+def vertical_plane_fragment(P: np.ndarray, N: np.ndarray, valid: np.ndarray, piece: np.ndarray, *,
+                            cam_xyz: np.ndarray, max_extent_m: float, stride: int = 2) -> bool:
+    """True if the pixels ``piece`` lie on a vertical plane (median normal n with |n_z| < VERT_NORMAL_Z, >=
+    PLANAR_SHARE of its normals parallel to n) that the frame shows extending beyond ``max_extent_m``: the 2-98
+    percentile spread of all valid pixels with |n . x - d| < PLANE_TOL_M and a parallel normal, horizontally along
+    the plane or vertically (every ``stride``-th pixel in each direction: an extent needs no full resolution),
+    and that bounds the room: at most BEYOND_SHARE of the valid pixels lie more than BEYOND_M behind it, seen from
+    the camera centre ``cam_xyz`` (world frame).
+    Class-agnostic: it asks only whether the piece belongs to a large flat wall."""
+    Np = N[piece]
+    n = np.median(Np[:: max(1, len(Np) // 2000)], axis=0)
+    norm = float(np.linalg.norm(n))
+    if norm < 1e-6:
+        return False
+    n = n / norm
+    if abs(n[2]) >= VERT_NORMAL_Z:
+        return False
+    if (np.abs(Np @ n) > COPLANAR_COS).mean() < PLANAR_SHARE:
+        return False
+    d = float(np.median(P[piece] @ n))
+    Ps, Ns = P[::stride, ::stride], N[::stride, ::stride]
+    on_plane = valid[::stride, ::stride] & (np.abs(Ps @ n - d) < PLANE_TOL_M) & (np.abs(Ns @ n) > COPLANAR_COS)
+    pts = Ps[on_plane]
+    if len(pts) < 2:
+        return False
+    # room boundary: nothing is seen beyond a wall (a box face or a panel has the room behind it)
+    cam_side = np.sign(float(cam_xyz @ n) - d)
+    beyond = valid[::stride, ::stride] & (cam_side * (Ps @ n - d) < -BEYOND_M)
+    if beyond.sum() > BEYOND_SHARE * valid[::stride, ::stride].sum():
+        return False
+    along = np.array([-n[1], n[0], 0.0], dtype=np.float32)  # horizontal direction in the plane
+    lo, hi = np.percentile(np.stack([pts @ along, pts[:, 2]], axis=1), [2, 98], axis=0)
+    return bool(np.any(hi - lo > max_extent_m))
+
+
 class DepthProposer:
     """Class-agnostic instance masks from depth and colour (detector and segmenter of ``embedded``)."""
 
     def __init__(self, *, min_mask_pixels: int, max_instance_extent_m: float, max_depth_m: float,
-                 ssd: SSDDetector | None = None, propose_structures: bool = True) -> None:
+                 ssd: SSDDetector | None = None, propose_structures: bool = True,
+                 drop_wall_fragments: bool = True) -> None:
         self.propose_structures = propose_structures
+        self.drop_wall_fragments = drop_wall_fragments
         self.min_mask_pixels = min_mask_pixels
         self.max_extent_m = max_instance_extent_m
         self.max_depth_m = max_depth_m
@@ -156,6 +233,7 @@ class DepthProposer:
         edges = depth_edges(depth)
         free = valid & ~support & ~edges
         n_comp, comp, stats, _ = cv2.connectedComponentsWithStats(free.astype(np.uint8), connectivity=4)
+        cam_xyz = np.asarray(frame.T_world_cam, dtype=np.float64)[:3, 3]
         out: list[Proposal] = []
         for c in range(1, n_comp):
             if stats[c, cv2.CC_STAT_AREA] < self.min_mask_pixels:
@@ -169,6 +247,9 @@ class DepthProposer:
                 continue
             mask = np.zeros_like(valid)
             mask[y: y + h, x: x + w] = sub
+            if self.drop_wall_fragments and vertical_plane_fragment(
+                    P, N, valid, mask, cam_xyz=cam_xyz, max_extent_m=self.max_extent_m):
+                continue
             out.append(Proposal(box_xyxy=(x, y, x + w, y + h), score=1.0, mask=mask))
         if self.ssd is not None:
             out.extend(self._ssd_proposals(frame, depth, free, out))
@@ -313,7 +394,9 @@ class ConSEEmbedder:
 
     def __init__(self, *, encoder: MiniLMEncoder, top_k: int = 10, center: bool = True, csls: bool = True,
                  crop_margin: float = 0.5, full_names: bool = True, folder: Path | None = None,
-                 num_threads: int = 2) -> None:
+                 num_threads: int = 2, prompt_templates: bool = False, visual_calibration: str = "none",
+                 fusion_weight_crop: float = 0.75, visual_prior: dict[str, np.ndarray] | None = None,
+                 csls_visual: bool = False) -> None:
         from ai_edge_litert.interpreter import Interpreter
 
         folder = folder or models_dir()
@@ -321,6 +404,10 @@ class ConSEEmbedder:
         self.top_k = top_k
         self.crop_margin = crop_margin
         self.csls = csls
+        self.templates = PROMPT_TEMPLATES if prompt_templates else ("{}",)
+        if visual_calibration not in ("none", "mean", "prior"):
+            raise ValueError(f"visual_calibration must be none, mean or prior, got {visual_calibration!r}")
+        self.visual_calibration = visual_calibration
         self.interp = Interpreter(model_path=str(folder / "efficientnet_lite3.tflite"), num_threads=num_threads)
         self.interp.allocate_tensors()
         inp, outp = self.interp.get_input_details()[0], self.interp.get_output_details()[0]
@@ -328,23 +415,50 @@ class ConSEEmbedder:
         self._out_scale, self._out_zero = outp["quantization"]
         lines = [line.strip() for line in (folder / "efficientnet_labels.txt").read_text().splitlines() if line.strip()]
         self.class_names = [line.split(",")[0].strip() for line in lines]
-        raw = encoder.encode(lines if full_names else self.class_names)
+        raw = self._encode(lines if full_names else self.class_names)
         self.mu = raw.mean(axis=0) if center else np.zeros(encoder.dim, dtype=np.float32)
         self.class_emb = self._centred(raw)  # t~_i
         self.dim = encoder.dim + (1 if csls else 0)
+        self.prior_p = np.zeros(len(lines), dtype=np.float32)  # pbar (only used by "prior")
+        self.mu_vis = np.zeros(encoder.dim, dtype=np.float32)  # mu_vis (only used by "mean")
+        self.prior_f: np.ndarray | None = None  # the prior proposals' f (CSLS neighbourhoods with csls_visual)
+        if visual_calibration != "none" or csls_visual:
+            st = visual_prior if visual_prior is not None else load_visual_prior()
+            pc = dense_probs(st["idx_crop"], st["p_crop"], len(lines))
+            pm = dense_probs(st["idx_masked"], st["p_masked"], len(lines))
+            self.prior_p = np.concatenate([pc, pm]).mean(axis=0)
+            if visual_calibration == "mean":
+                self.mu_vis = np.mean([l2_normalize(self.fused(a, b, fusion_weight_crop, calibrated=False))
+                                       for a, b in zip(pc, pm, strict=True)], axis=0)
+            if csls_visual:
+                self.prior_f = l2_normalize(np.stack([self.fused(a, b, fusion_weight_crop)
+                                                      for a, b in zip(pc, pm, strict=True)]))
         tag = "-centred" if center else ""
         tag += "-csls" if csls else ""
+        tag += "-prompts" if prompt_templates else ""
+        tag += f"-vis{visual_calibration}" if visual_calibration != "none" else ""
+        tag += "-cslsvis" if csls_visual else ""
         self.model_id = f"conse-efficientnet-lite3-top{top_k}{tag}+{encoder.model_id}"
 
     def _centred(self, emb: np.ndarray) -> np.ndarray:
         return l2_normalize(emb - self.mu)
 
+    def _encode(self, texts: Sequence[str]) -> np.ndarray:
+        """MiniLM embedding of each text, averaged over the prompt templates (one template "{}": the text)."""
+        acc = np.zeros((len(texts), self.encoder.dim), dtype=np.float32)
+        for tpl in self.templates:
+            acc += self.encoder.encode([tpl.format(t) for t in texts])
+        return l2_normalize(acc)
+
     def embed_text(self, texts: Sequence[str]) -> np.ndarray:
         """Text embeddings in the space of f_vis: centred MiniLM, plus the CSLS hubness coordinate -r_c / BETA."""
-        e = self._centred(self.encoder.encode(list(texts)))
+        e = self._centred(self._encode(list(texts)))
         if not self.csls:
             return e
-        r = np.sort(e @ self.class_emb.T, axis=1)[:, -CSLS_K:].mean(axis=1)
+        # r_c: mean cosine of e_c to its K nearest neighbours in the other (visual) domain: the prior proposals'
+        # f with csls_visual (Conneau et al.'s r_S), else the ImageNet class-name embeddings ConSE mixes
+        ref = self.prior_f if self.prior_f is not None else self.class_emb
+        r = np.sort(e @ ref.T, axis=1)[:, -CSLS_K:].mean(axis=1)
         return l2_normalize(np.hstack([e, (-r / HUB_BETA)[:, None]]))
 
     def to_visual(self, f: np.ndarray) -> np.ndarray:
@@ -364,11 +478,27 @@ class ConSEEmbedder:
 
     def conse(self, probs: np.ndarray) -> np.ndarray:
         """ConSE embedding normalize(sum_{top-T} p_i t~_i)."""
+        if self.visual_calibration == "prior":
+            probs = probs / (self.prior_p + EPS_PRIOR)
+            probs = probs / max(float(probs.sum()), 1e-12)
         top = np.argsort(probs)[::-1][: self.top_k]
         w = probs[top]
         if w.sum() <= 0:
             w = np.ones_like(w)
         return l2_normalize(w @ self.class_emb[top])
+
+    def fused(self, p_crop: np.ndarray | None, p_masked: np.ndarray | None, weight_crop: float, *,
+              calibrated: bool = True) -> np.ndarray:
+        """w f(crop) + (1 - w) f(masked crop) from the two crops' probabilities (a None crop is skipped), minus
+        mu_vis with ``visual_calibration="mean"``; not normalised, not yet in the f_vis space."""
+        f = np.zeros(self.encoder.dim, dtype=np.float32)
+        if weight_crop > 0 and p_crop is not None:
+            f += weight_crop * self.conse(p_crop)
+        if weight_crop < 1 and p_masked is not None:
+            f += (1.0 - weight_crop) * self.conse(p_masked)
+        if calibrated and self.visual_calibration == "mean":
+            f = l2_normalize(f) - self.mu_vis
+        return f
 
     def embed_instances(self, frame: Frame, proposals: list[Proposal], *, fusion_weight_crop: float,
                         labels: Sequence[str]) -> np.ndarray:
@@ -377,10 +507,7 @@ class ConSEEmbedder:
         for i, prop in enumerate(proposals):
             assert prop.mask is not None
             crop, masked = crop_pair(frame.rgb, prop.mask, prop.box_xyxy, margin=self.crop_margin)
-            f = np.zeros(self.encoder.dim, dtype=np.float32)
-            if fusion_weight_crop > 0:
-                f += fusion_weight_crop * self.conse(self.probabilities(crop))
-            if fusion_weight_crop < 1:
-                f += (1.0 - fusion_weight_crop) * self.conse(self.probabilities(masked))
-            out[i] = self.to_visual(f)
+            pc = self.probabilities(crop) if fusion_weight_crop > 0 else None
+            pm = self.probabilities(masked) if fusion_weight_crop < 1 else None
+            out[i] = self.to_visual(self.fused(pc, pm, fusion_weight_crop))
         return out

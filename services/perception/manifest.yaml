@@ -16,6 +16,9 @@ env:
   SCOUT_FUSION_WEIGHT_CROP: f_vis fusion weight of the box crop (1 - w for the masked crop)
   SCOUT_TAU: temperature tau of label_scores and Vocabulary.logit_scale (unset = calibrated backend default; openvocab = CLIP logit scale)
   SCOUT_PROPOSE_STRUCTURES: class-agnostic furniture proposals (embedded, default true)
+  SCOUT_DROP_WALL_FRAGMENTS: drop fragments of large vertical room-boundary planes (embedded, default true)
+  SCOUT_VISUAL_CALIBRATION: none | mean | prior (embedded ConSE image-side calibration, default none)
+  SCOUT_PROMPT_TEMPLATES: average label/class texts over prompt templates (embedded, default false)
   SCOUT_DBSCAN_EPS_M: DBSCAN radius (m)
   SCOUT_DBSCAN_MIN_POINTS: DBSCAN core size
   SCOUT_USE_SSD: merge SSD-MobileNet COCO boxes (embedded)

@@ -127,3 +127,13 @@ def test_config_vocabulary_from_env_and_validation() -> None:
         load_config(PerceptionConfig, env={"SCOUT_VOCABULARY": "mug,mug"})
     with pytest.raises(ValueError):
         PerceptionConfig(fusion_weight_crop=1.5)
+
+
+def test_dbscan_border_points_join_a_core_neighbours_cluster() -> None:
+    # a chain of 5 points 1 cm apart (min_points 3: the three inner ones are core, the two ends are border
+    # points) and a far pair (noise); eps 1.5 cm
+    chain = np.array([[0.01 * i, 0.0, 0.0] for i in range(5)])
+    far = np.array([[1.0, 0.0, 0.0], [1.01, 0.0, 0.0]])
+    labels = dbscan_labels(np.vstack([chain, far]), eps_m=0.015, min_points=3)
+    assert (labels[:5] == labels[0]).all() and labels[0] >= 0
+    assert (labels[5:] == -1).all()
