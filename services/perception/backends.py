@@ -6,10 +6,10 @@ from .config import PerceptionConfig
 from .core import Perceiver, PipelineParams
 from .text import MiniLMEncoder
 
-#: f_vis fusion weight per backend (bench/perception.py; the simulated sensor ignores it). embedded: 1.0, one
-#: classifier pass per proposal (~25% less time per frame) for -0.4 point held-out object top-1 against 0.75
-#: (docs/perception.md, "Label hubness, wall fragments, time").
-DEFAULT_FUSION_WEIGHT = {"embedded": 1.0, "openvocab": 0.5, "simulated": 0.5}
+#: f_vis fusion weight per backend (bench/perception.py; the simulated sensor ignores it). embedded: 0.75, the best
+#: of crop-only / mask-only / fused on held-out views (0.383 vs 0.379 crop-only), at 338 ms per frame (target
+#: 400); 1.0 saves one classifier pass per proposal (249 ms) for that small loss (docs/perception.md).
+DEFAULT_FUSION_WEIGHT = {"embedded": 0.75, "openvocab": 0.5, "simulated": 0.5}
 
 #: Calibrated temperature tau of q(c) = softmax(tau cos(f_vis, e_c)) per backend: temperature scaling (Guo et al.
 #: 2017, minimum NLL of the true label) on matched instances of rendered frames, fitted by
