@@ -21,6 +21,20 @@ def _legend(ax: plt.Axes, **kwargs: object) -> None:
         ax.legend(**kwargs)
 
 
+def _save_series(fig: plt.Figure, ax: plt.Axes, path: Path, *, ylabel: str, title: str) -> Path:
+    """Shared finish of the per-observation plots: labels, grid, legend, title, file."""
+    ax.set_xlabel("observations")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    _legend(ax, fontsize=8)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot_entropy(series: Mapping[str, Sequence[MissionStatus]], path: Path, *, title: str = "") -> Path:
     """Mean (solid) and max (dashed) node entropy against observation count, one colour per run or method."""
     fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
@@ -30,16 +44,7 @@ def plot_entropy(series: Mapping[str, Sequence[MissionStatus]], path: Path, *, t
         ax.plot(steps, [s.mean_entropy for s in statuses if s.n_nodes > 0], color=colour, label=f"{name} mean")
         ax.plot(steps, [s.max_entropy for s in statuses if s.n_nodes > 0], color=colour, ls="--", alpha=0.7,
                 label=f"{name} max")
-    ax.set_xlabel("observations")
-    ax.set_ylabel("node entropy H [nats]")
-    ax.grid(alpha=0.3)
-    _legend(ax, fontsize=8)
-    if title:
-        ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save_series(fig, ax, path, ylabel="node entropy H [nats]", title=title)
 
 
 def plot_entropy_bands(runs: Mapping[str, Sequence[Sequence[MissionStatus]]], path: Path, *, title: str = "") -> Path:
@@ -60,16 +65,7 @@ def plot_entropy_bands(runs: Mapping[str, Sequence[Sequence[MissionStatus]]], pa
             mean, lo, hi = np.nanmean(grid, axis=0), np.nanmin(grid, axis=0), np.nanmax(grid, axis=0)
         ax.plot(steps, mean, color=f"C{i}", label=f"{method} (mean of {len(trials)})")
         ax.fill_between(steps, lo, hi, color=f"C{i}", alpha=0.2)
-    ax.set_xlabel("observations")
-    ax.set_ylabel("mean node entropy [nats]")
-    ax.grid(alpha=0.3)
-    _legend(ax, fontsize=8)
-    if title:
-        ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save_series(fig, ax, path, ylabel="mean node entropy [nats]", title=title)
 
 
 def plot_trajectory(
@@ -122,14 +118,5 @@ def plot_f1(series: Mapping[str, Sequence[tuple[int, float, float]]], path: Path
         steps, node_f1, edge_f1 = zip(*points, strict=True)
         ax.plot(steps, node_f1, color=f"C{i}", label=f"{name} nodes")
         ax.plot(steps, edge_f1, color=f"C{i}", ls="--", label=f"{name} edges")
-    ax.set_xlabel("observations")
-    ax.set_ylabel("F1")
     ax.set_ylim(0, 1.05)
-    ax.grid(alpha=0.3)
-    _legend(ax, fontsize=8)
-    if title:
-        ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save_series(fig, ax, path, ylabel="F1", title=title)
