@@ -276,6 +276,9 @@ class ObjectNode:
     box_max: np.ndarray = field(default_factory=lambda: np.zeros(3))
     keys: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # overlap voxels (cache)
     key_voxel_m: float = 0.0  # edge of the ``keys`` voxels (``key_voxel_size``)
+    # voxel edge -> (the points array it was computed from, unique keys, points per key); see ``voxel_counts``
+    _voxel_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(
+        default_factory=dict, repr=False, compare=False)
 
     @property
     def center(self) -> np.ndarray:
@@ -297,6 +300,18 @@ class ObjectNode:
         frame (computed from the current centre, so refits do not leave stale angles)."""
         c = self.center
         return np.array([math.atan2(y - c[1], x - c[0]) for _, x, y in self.views], dtype=np.float64)
+
+    def voxel_counts(self, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Sorted unique voxel keys of the support points at ``voxel_m`` and the number of points in each.
+
+        Cached: the duplicate merge compares each node with many others every frame. Fusion replaces ``points``
+        with a new array (never writes into it), so a cache entry is valid exactly while it holds that array."""
+        cached = self._voxel_cache.get(voxel_m)
+        if cached is not None and cached[0] is self.points:
+            return cached[1], cached[2]
+        keys, counts = np.unique(_raw_keys(self.points, voxel_m), return_counts=True)
+        self._voxel_cache[voxel_m] = (self.points, keys, counts)
+        return keys, counts
 
     def refit(self, overlap_voxel_m: float, *, point_voxel_m: float = 0.01) -> None:
         """Refit the box and centre to the support points; refresh the S_sp voxel cache. The cache voxels are
@@ -520,8 +535,9 @@ class Psgg:
         """max(share of a's points in b's voxels, share of b's points in a's voxels), at the coarser of the two
         ``key_voxel_m`` (so a fragment lying on the surface of a whole scores high whichever holds more points)."""
         size = max(a.key_voxel_m, b.key_voxel_m, self.p.overlap_voxel_m)
-        return max(spatial_overlap(a.points, voxel_keys(b.points, size), size),
-                   spatial_overlap(b.points, voxel_keys(a.points, size), size))
+        keys_a, counts_a = a.voxel_counts(size)
+        keys_b, counts_b = b.voxel_counts(size)
+        return max(overlap_from_keys(keys_a, counts_a, keys_b), overlap_from_keys(keys_b, counts_b, keys_a))
 
     def is_duplicate(self, a: ObjectNode, b: ObjectNode) -> bool:
         """Geometry and embeddings say a and b are one object, by one of three routes:
