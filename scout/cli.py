@@ -222,10 +222,15 @@ def cmd_bus(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_sim(args: argparse.Namespace, rest: list[str]) -> int:
+def cmd_sim(rest: list[str]) -> int:
+    """``scout sim snapshot ...``: the simulator's own tools, with their own arguments."""
+    if rest[:1] != ["snapshot"]:
+        print("usage: scout sim snapshot --scenario NAME_OR_PATH --out DIR [--renderer auto|egl|tiny]",
+              file=sys.stderr)
+        return 2
     from services.sim import snapshot
 
-    return int(snapshot.main(rest) or 0)
+    return int(snapshot.main(rest[1:]) or 0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -301,7 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["sim"]:
-        return cmd_sim(argparse.Namespace(), argv[1:])
+        return cmd_sim(argv[1:])
     args = build_parser().parse_args(argv)
     if args.cmd in ("run", "up", "eval"):
         setup_logging("scout", level="WARNING")
