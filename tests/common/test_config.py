@@ -84,3 +84,16 @@ def test_bus_config_builds_a_zenoh_config() -> None:
     assert conf.get_json("transport/auth/usrpwd/user") == '"u"'
     with pytest.raises(ValueError, match="together"):
         BusConfig(user="u")
+
+
+@dataclass(kw_only=True)
+class ToolLikeConfig:
+    bus: BusConfig = field(default_factory=lambda: BusConfig(connect=["tcp/127.0.0.1:7447"], robot="r1"))
+
+
+def test_a_partly_given_section_keeps_the_parents_default_for_the_rest() -> None:
+    cfg = load_config(ToolLikeConfig, env={"SCOUT_BUS__NAMESPACE": "ns"}, overrides={"bus": {}})
+    assert cfg.bus.connect == ["tcp/127.0.0.1:7447"] and cfg.bus.robot == "r1" and cfg.bus.namespace == "ns"
+    assert load_config(ToolLikeConfig, env={}).bus.connect == ["tcp/127.0.0.1:7447"]
+    assert load_config(ToolLikeConfig, env={"SCOUT_BUS__CONNECT": "tcp/10.0.0.2:7447"}).bus.connect == [
+        "tcp/10.0.0.2:7447"]
