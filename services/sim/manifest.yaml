@@ -23,4 +23,5 @@ env:
   SCOUT_SEED: default 0
   SCOUT_MAP_FILE: ROS map_server YAML to serve instead of the computed map
   SCOUT_MAP_RESOLUTION_M: default 0.05
+  SCOUT_STATE_DIR: folder for sim_state.json (pose and next frame id), so a restarted sim resumes; "" = off
   SCOUT_BUS__*: bus settings (common.bus.BusConfig)
