@@ -13,6 +13,7 @@ import json
 import logging
 import random
 import signal
+import socket
 import threading
 import time
 from collections import Counter
@@ -119,6 +120,13 @@ class BusConfig:
         for key, value in self.extra.items():
             put(key, value)
         return conf
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` that was free a moment ago (for a hub that must listen somewhere)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
 
 
 def open_session(bus: BusConfig) -> zenoh.Session:

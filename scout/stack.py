@@ -16,11 +16,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common import keys as K
-from common.bus import BusConfig, Node
+from common.bus import BusConfig, Node, free_port
 from common.config import load_config
 from common.log import kv
 from common.messages import MissionCommand, MissionStatus, SceneGraph
-from common.testing import free_port
 from scout.launcher import ServiceSpec, Supervisor
 
 log = logging.getLogger("scout.stack")
