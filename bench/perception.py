@@ -120,17 +120,11 @@ def calibrate(args: argparse.Namespace) -> None:
                 r = world.render(T)
                 seg = r.segmentation
                 present = [int(i) for i in np.unique(seg) if i >= 0]
-                frame = Frame(frame_id=vi, goal_id=0, stamp_s=float(vi), T_world_cam=r.T_world_cam,
-                              intrinsics=r.intrinsics, rgb=r.rgb, depth=r.depth, segmentation=seg)
+                frame = frame_of(r, vi)
                 line = []
                 for be, p in perceivers.items():
                     obs = p.process(frame)
-                    masks = []
-                    for o in obs.observations:
-                        m = np.zeros(seg.shape, bool)
-                        x0, y0, x1, y1 = o.bbox_xyxy.tolist()
-                        m[y0:y1, x0:x1] = o.mask
-                        masks.append(m)
+                    masks = full_masks(obs, seg.shape)
                     mt = match(masks, seg, present)
                     for i, (oid, _) in mt.items():
                         if labels_of[oid] not in vocab:
@@ -191,6 +185,23 @@ def calibrate(args: argparse.Namespace) -> None:
     print(json.dumps(results))
 
 
+def frame_of(r, frame_id: int) -> Frame:  # type: ignore[no-untyped-def]
+    """A bus Frame of one World render (privileged segmentation included)."""
+    return Frame(frame_id=frame_id, goal_id=0, stamp_s=float(frame_id), T_world_cam=r.T_world_cam,
+                 intrinsics=r.intrinsics, rgb=r.rgb, depth=r.depth, segmentation=r.segmentation)
+
+
+def full_masks(obs: object, shape: tuple[int, ...]) -> list[np.ndarray]:
+    """Each observation's bbox-cropped mask pasted into a full-image boolean mask."""
+    masks = []
+    for o in obs.observations:  # type: ignore[attr-defined]
+        m = np.zeros(shape, bool)
+        x0, y0, x1, y1 = o.bbox_xyxy.tolist()
+        m[y0:y1, x0:x1] = o.mask
+        masks.append(m)
+    return masks
+
+
 def match(pred_masks: list[np.ndarray], seg: np.ndarray, ids: list[int]) -> dict[int, tuple[int, float]]:
     """Greedy one-to-one matching by mask IoU >= 0.5: prediction index -> (object id, IoU)."""
     cands = []
@@ -249,17 +260,11 @@ def collect(args: argparse.Namespace, *, seed: int, all_proposals: bool) -> dict
                 r = world.render(world.camera_pose_for(pose))
                 seg = r.segmentation
                 present = [int(i) for i in np.unique(seg) if i >= 0]
-                frame = Frame(frame_id=vi, goal_id=0, stamp_s=float(vi), T_world_cam=r.T_world_cam,
-                              intrinsics=r.intrinsics, rgb=r.rgb, depth=r.depth, segmentation=seg)
+                frame = frame_of(r, vi)
                 t0 = time.perf_counter()
                 obs = p.process(frame)
                 rows["ms"].append(1000 * (time.perf_counter() - t0))
-                masks = []
-                for o in obs.observations:
-                    m = np.zeros(seg.shape, bool)
-                    x0, y0, x1, y1 = o.bbox_xyxy.tolist()
-                    m[y0:y1, x0:x1] = o.mask
-                    masks.append(m)
+                masks = full_masks(obs, seg.shape)
                 mt = match(masks, seg, present)
                 for i, m in enumerate(masks):
                     rows["pred"].append((si, vi, int(i in mt), float((seg[m] < 0).mean())))
@@ -424,18 +429,12 @@ def main() -> None:
                     vis[oid] = float((seg == oid).sum()) / alone if alone else 0.0
                 targets = [oid for oid in present if vis[oid] >= 0.3 and kind_of[oid] == "object"]
                 furniture = [oid for oid in present if vis[oid] >= 0.3 and kind_of[oid] != "object"]
-                frame = Frame(frame_id=vi, goal_id=0, stamp_s=float(vi), T_world_cam=r.T_world_cam,
-                              intrinsics=r.intrinsics, rgb=r.rgb, depth=r.depth, segmentation=seg)
+                frame = frame_of(r, vi)
                 for be, p in perceivers.items():
                     t0 = time.perf_counter()
                     obs = p.process(frame)
                     times[be].append(time.perf_counter() - t0)
-                    masks = []
-                    for o in obs.observations:
-                        m = np.zeros(seg.shape, bool)
-                        x0, y0, x1, y1 = o.bbox_xyxy.tolist()
-                        m[y0:y1, x0:x1] = o.mask
-                        masks.append(m)
+                    masks = full_masks(obs, seg.shape)
                     mt = match(masks, seg, present)
                     c = counts[be]
                     c["pred"] += len(masks)

@@ -22,11 +22,17 @@ def _legend(ax: plt.Axes, **kwargs: object) -> None:
 
 
 def _save_series(fig: plt.Figure, ax: plt.Axes, path: Path, *, ylabel: str, title: str) -> Path:
-    """Shared finish of the per-observation plots: labels, grid, legend, title, file."""
-    ax.set_xlabel("observations")
-    ax.set_ylabel(ylabel)
+    """Finish of the per-observation plots: x is the observation count, with a grid."""
     ax.grid(alpha=0.3)
-    _legend(ax, fontsize=8)
+    return _save(fig, ax, path, xlabel="observations", ylabel=ylabel, title=title, legend_kw={"fontsize": 8})
+
+
+def _save(fig: plt.Figure, ax: plt.Axes, path: Path, *, xlabel: str, ylabel: str, title: str,
+          legend_kw: dict[str, object]) -> Path:
+    """Shared finish of every figure: axis labels, legend (when there is something to label), title, file."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    _legend(ax, **legend_kw)
     if title:
         ax.set_title(title)
     fig.tight_layout()
@@ -98,15 +104,8 @@ def plot_trajectory(
                   color="tab:blue", scale=25, width=0.004)
         ax.plot(xs[0], ys[0], "o", color="tab:blue", ms=5)
     ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    _legend(ax, fontsize=7, loc="upper right")
-    if title:
-        ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, ax, path, xlabel="x [m]", ylabel="y [m]", title=title,
+                 legend_kw={"fontsize": 7, "loc": "upper right"})
 
 
 def plot_f1(series: Mapping[str, Sequence[tuple[int, float, float]]], path: Path, *, title: str = "") -> Path:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from .config import PerceptionConfig
 from .core import Perceiver, PipelineParams
 from .text import MiniLMEncoder
@@ -33,10 +35,10 @@ def pipeline_params(cfg: PerceptionConfig, *, model_logit_scale: float | None = 
     """The core's numbers from the service config (``model_logit_scale``: CLIP's exp(logit_scale), openvocab)."""
     w = cfg.fusion_weight_crop if cfg.fusion_weight_crop is not None else DEFAULT_FUSION_WEIGHT[cfg.backend]
     tau = resolve_tau(cfg, model_logit_scale=model_logit_scale)
-    return PipelineParams(fusion_weight_crop=w, tau=tau, dbscan_eps_m=cfg.dbscan_eps_m,
-                          dbscan_min_points=cfg.dbscan_min_points, voxel_m=cfg.voxel_m,
-                          min_mask_pixels=cfg.min_mask_pixels, min_points=cfg.min_points,
-                          min_confidence=cfg.min_confidence, max_depth_m=cfg.max_depth_m)
+    # Every pipeline number the service config also names is copied by name; w and tau are resolved above.
+    shared = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(PipelineParams)
+              if hasattr(cfg, f.name) and f.name not in ("fusion_weight_crop", "tau")}
+    return PipelineParams(fusion_weight_crop=w, tau=tau, **shared)
 
 
 def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = None) -> Perceiver:
