@@ -8,7 +8,7 @@ room: {size_m: [5.0, 4.0], wall_height_m: 2.0, wall_thickness_m: 0.1}
 camera: {width: 640, height: 480, fov_y_deg: 50.0, height_m: 0.95, pitch_deg: 12.0, near_m: 0.05, far_m: 8.0,
          max_range_m: 3.5}
 robot: {footprint_radius_m: 0.25, start: {x_m: 0.0, y_m: -0.6, yaw_deg: 90.0}}
-relations: {next_to_max_gap_m: 0.30, on_tolerance_m: 0.02}
+relations: {on_tolerance_m: 0.02}   # next-to: the paper's rule (no third object between)
 furniture:
   - {name: shelf, kind: shelf, label: shelf, position_m: [0.0, 1.75], yaw_deg: -90,
      params: {width_m: 1.3, depth_m: 0.4, levels_m: [0.40, 0.80]}}

@@ -4,6 +4,7 @@
     scout up --scenario simple                      # start the services and keep them running (Ctrl-C stops)
     scout bus echo [KEY ...] | scout bus get KEY | scout bus status
     scout sim snapshot --scenario challenging --out DIR
+    scout scenes generate --suite test --out scenes/   # or --family table_room --seed 3; scout scenes validate F
 """
 
 from __future__ import annotations
@@ -65,7 +66,8 @@ def _stack_options(args: argparse.Namespace, out_dir: Path) -> Any:
 
 
 def run_one_mission(
-    args: argparse.Namespace, *, scenario: str, method: str, seed: int, out_dir: Path, verbose: bool = True
+    args: argparse.Namespace, *, scenario: str, method: str, seed: int, out_dir: Path, verbose: bool = True,
+    scenario_name: str = "",
 ) -> tuple[dict[str, Any], list[MissionStatus]]:
     """Start (or join) the services, run one mission, write its outputs; returns (summary, status stream)."""
     from scout.report import write_mission_outputs
@@ -95,7 +97,7 @@ def run_one_mission(
         if not record.statuses:
             raise MissionError(f"the planner never reported a mission status; see {out_dir / 'logs'}")
         summary = write_mission_outputs(stack.node, out_dir=out_dir, record=record, method=method,
-                                        scenario=scenario, perception=args.perception, seed=seed)
+                                        scenario=scenario_name or scenario, perception=args.perception, seed=seed)
     return summary, record.statuses
 
 
@@ -104,11 +106,14 @@ class MissionError(RuntimeError):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    out_dir = Path(args.out or f"out/{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}-{args.method}")
+    from services.sim.scenario import load_scenario
+
+    name = load_scenario(args.scenario).name  # validated before any service starts
+    out_dir = Path(args.out or f"out/{time.strftime('%Y%m%d-%H%M%S')}-{name}-{args.method}")
     print(f"scout: {args.method} on {args.scenario} with {args.perception} perception; outputs in {out_dir}")
     try:
         summary, statuses = run_one_mission(args, scenario=args.scenario, method=args.method, seed=args.seed,
-                                            out_dir=out_dir)
+                                            out_dir=out_dir, scenario_name=name)
     except MissionError as exc:
         print(f"scout: {exc}", file=sys.stderr)
         return 1
@@ -118,18 +123,33 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from scout.evaluation.experiment import run_experiment, write_results
+    from scout.scenes import resolve_scenes
+    from services.sim.scenario import load_scenario
 
     out_dir = Path(args.out or f"out/eval-{time.strftime('%Y%m%d-%H%M%S')}")
-    scenarios = [s for s in args.scenarios.split(",") if s]
+    spec = ",".join(x for x in (args.scenarios, args.suite) if x) or "simple,challenging"
+    # Everything is resolved and validated before the first mission: a typo fails now, not minutes in.
+    paths = resolve_scenes(spec, scenes_dir=out_dir / "scenes", suite_size=args.suite_size)
+    by_name: dict[str, str] = {}
+    for path in paths:
+        name = load_scenario(path, validate=False).name
+        if name in by_name and by_name[name] != path:
+            raise ValueError(f"two scenes are named {name!r}: {by_name[name]} and {path}")
+        by_name[name] = path
+    scenarios = list(by_name)
     methods = [m for m in args.methods.split(",") if m]
+    unknown = sorted(set(methods) - {"scout", "lawnmower"})
+    if unknown or not methods:
+        raise ValueError(f"unknown methods {unknown}; use scout and/or lawnmower")
     seeds = [int(x) for x in args.seeds.split(",") if x]
     command = "scout " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval"] else f"scout eval {args.seeds}"
-    print(f"scout eval: {scenarios} x {methods} x seeds {seeds}, {args.perception} perception, "
+    shown = scenarios if len(scenarios) <= 4 else f"{len(scenarios)} scenes ({spec})"
+    print(f"scout eval: {shown} x {methods} x seeds {seeds}, {args.perception} perception, "
           f"cap {args.max_observations}; outputs in {out_dir}", flush=True)
 
     def run_one(scenario: str, method: str, seed: int, mission_dir: Path) -> tuple[dict[str, Any], list[Any]]:
-        return run_one_mission(args, scenario=scenario, method=method, seed=seed, out_dir=mission_dir,
-                               verbose=args.verbose)
+        return run_one_mission(args, scenario=by_name[scenario], method=method, seed=seed, out_dir=mission_dir,
+                               verbose=args.verbose, scenario_name=scenario)
 
     try:
         trials = run_experiment(scenarios=scenarios, methods=methods, seeds=seeds, run_one=run_one, out_dir=out_dir)
@@ -258,7 +278,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="the paper's experiment: scenes x methods x trials, Table I")
     stack_args(ev)
-    ev.add_argument("--scenarios", default="simple,challenging")
+    ev.add_argument("--scenarios", default="",
+                    help="comma-separated shipped scene names, scene files and suite names (train, val, test); "
+                         "default simple,challenging unless --suite is given")
+    ev.add_argument("--suite", default="", help="also run a generated suite: train, val or test")
+    ev.add_argument("--suite-size", type=int, default=20, help="scenes per suite")
     ev.add_argument("--methods", default="scout,lawnmower")
     ev.add_argument("--seeds", default="0,1,2", help="comma-separated trial seeds (3 trials as in the paper)")
     ev.add_argument("--max-observations", type=int, default=50)
@@ -300,6 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
                             help="wait up to S seconds for a subscriber of the replayed keys before sending")
 
     sub.add_parser("sim", help="simulator tools: scout sim snapshot --scenario NAME --out DIR", add_help=False)
+    sub.add_parser("scenes", help="scout scenes generate --suite test --out DIR | scout scenes validate PATH ...",
+                   add_help=False)
     return p
 
 
@@ -307,6 +333,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["sim"]:
         return cmd_sim(argv[1:])
+    if argv[:1] == ["scenes"]:
+        from scout import scenes
+
+        return scenes.main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.cmd in ("run", "up", "eval"):
         setup_logging("scout", level="WARNING")

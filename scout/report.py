@@ -51,8 +51,14 @@ def mission_summary(
                            "nodes": last.n_nodes, "edges": last.n_edges}
     if graph is not None and truth is not None:
         score = score_graph(graph, truth)
+        d = score.as_dict()
         out.update(node_precision=round(score.nodes.precision, 4), node_recall=round(score.nodes.recall, 4),
-                   edge_precision=round(score.edges.precision, 4), edge_recall=round(score.edges.recall, 4))
+                   edge_precision=round(score.edges.precision, 4), edge_recall=round(score.edges.recall, 4),
+                   node_f1=round(score.nodes.f1, 4), edge_f1=round(score.edges.f1, 4),
+                   edge_strict_precision=round(score.edges_strict.precision, 4),
+                   edge_strict_recall=round(score.edges_strict.recall, 4),
+                   edge_strict_f1=round(score.edges_strict.f1, 4), edges_by_relation=d["edges_by_relation"],
+                   edges_strict_by_relation=d["edges_strict_by_relation"])
     return out
 
 

@@ -65,8 +65,8 @@ class PlannerConfig:
     unreachable_radius_m: float = 0.3  # candidates this close to a goal the sim could not reach are dropped
 
     # -- lawnmower baseline ---------------------------------------------------------------------------------------
-    lawnmower_headings: int = 4  # headings per sweep position
-    lawnmower_spacing_m: float = 0.0  # row and column spacing; 0 = the finest sweep that fits the budget
+    lawnmower_headings: int = 4  # headings per sweep position (some get fewer or more so the sweep fits the budget)
+    lawnmower_spacing_m: float = 0.0  # lattice pitch, swept to exactly the budget; 0 = auto-fitted to the budget
     lawnmower_stop_on_convergence: bool = False  # the paper's baseline runs its whole sweep
 
     # -- timeouts -------------------------------------------------------------------------------------------------

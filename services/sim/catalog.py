@@ -21,7 +21,9 @@ from services.sim.meshes import ALONG_Y, FACE_FRONT, Atlas, Mesh, rot_y, yaw_mat
 class Model:
     """A built model: geometry in the object frame and its texture.
 
-    ``support_tops_m`` lists the heights (object frame) of surfaces other things can rest on, e.g. shelf boards.
+    ``support_tops_m`` lists the heights (object frame) of surfaces other things can rest on, e.g. shelf boards;
+    ``support_rect_m`` = (x0, y0, x1, y1) is the free area of those surfaces (inside side panels, back and walls),
+    and ``ceilings_m`` per surface the height of whatever hangs above it (the next board, a top panel; None: open).
     """
 
     mesh: Mesh
@@ -29,6 +31,8 @@ class Model:
     support_tops_m: tuple[float, ...] = ()
     container_floor_m: float | None = None
     container_rim_m: float | None = None
+    support_rect_m: tuple[float, float, float, float] | None = None
+    ceilings_m: tuple[float | None, ...] = ()
 
 
 def _color(params: dict[str, Any], key: str, default: tuple[int, int, int]) -> tuple[int, int, int]:
@@ -158,7 +162,7 @@ def teddy(params: dict[str, Any], rng: np.random.Generator) -> Model:
     def e(radii: tuple[float, float, float], c: tuple[float, float, float], uv: Any) -> None:
         mesh.ellipsoid(radii=tuple(v * s for v in radii), center=tuple(v * s for v in c), uv=uv)  # type: ignore[arg-type]
 
-    e((0.017, 0.019, 0.022), (0, 0, 0.028), fur)  # body
+    e((0.017, 0.019, 0.025), (0, 0, 0.025), fur)  # body, resting on the floor with the legs (it sits stably)
     e((0.010, 0.011, 0.014), (0.005, 0, 0.026), light)  # belly
     e((0.015, 0.015, 0.014), (0.002, 0, 0.062), fur)  # head
     e((0.006, 0.007, 0.005), (0.015, 0, 0.058), light)  # snout
@@ -223,42 +227,6 @@ def lamp(params: dict[str, Any], rng: np.random.Generator) -> Model:
     return Model(mesh, atlas)
 
 
-def shelf(params: dict[str, Any], rng: np.random.Generator) -> Model:
-    """An open shelf: plinth, side panels, back panel and boards whose TOP surfaces are at ``levels_m``.
-
-    params: width_m (lateral, 1.3), depth_m (0.4), levels_m ([0.40, 0.80]), board_m (thickness 0.02).
-    """
-    w, d = params.get("width_m", 1.3), params.get("depth_m", 0.4)
-    levels = tuple(float(z) for z in params.get("levels_m", (0.40, 0.80)))
-    tb = params.get("board_m", 0.02)
-    atlas = Atlas()
-    wood = atlas.add(tx.wood(rng, color=_color(params, "color", (150, 105, 60))), (2, 2))
-    dark = atlas.add(tx.wood(rng, color=(110, 75, 42)), (1, 1))
-    mesh = Mesh()
-    top = max(levels)
-    mesh.box((d, w, 0.08), (0, 0, 0.04), dark)  # plinth
-    for side in (-1, 1):
-        mesh.box((d, tb, top), (0, side * (w / 2 - tb / 2), top / 2), wood)
-    mesh.box((tb, w, top), (-d / 2 + tb / 2, 0, top / 2), dark)  # back
-    for z in levels:
-        mesh.box((d, w, tb), (0, 0, z - tb / 2), wood)
-    return Model(mesh, atlas, support_tops_m=levels)
-
-
-def tray(params: dict[str, Any], rng: np.random.Generator) -> Model:
-    """A shallow wooden tray (container) 0.40 x 0.30 x 0.05 with 1 cm walls; things rest on its floor."""
-    sx, sy, sz = params.get("length_m", 0.30), params.get("width_m", 0.40), params.get("height_m", 0.05)
-    wall, floor = 0.012, 0.01
-    atlas = Atlas(size_px=512)
-    wood = atlas.add(tx.wood(rng, color=_color(params, "color", (120, 80, 45))), (2, 2))
-    mesh = Mesh()
-    mesh.box((sx, sy, floor), (0, 0, floor / 2), wood)
-    for side in (-1, 1):
-        mesh.box((wall, sy, sz), (side * (sx / 2 - wall / 2), 0, sz / 2), wood)
-        mesh.box((sx - 2 * wall, wall, sz), (0, side * (sy / 2 - wall / 2), sz / 2), wood)
-    return Model(mesh, atlas, support_tops_m=(floor,), container_floor_m=floor, container_rim_m=sz)
-
-
 def floor_slab(size_xy: tuple[float, float], rng: np.random.Generator) -> Model:
     """Floor: a thin tiled slab whose top is z = 0."""
     atlas = Atlas(size_px=512, grid=1)
@@ -277,7 +245,7 @@ def wall_slab(size: tuple[float, float, float], rng: np.random.Generator) -> Mod
     return Model(mesh, atlas)
 
 
-OBJECT_KINDS: dict[str, Callable[[dict[str, Any], np.random.Generator], Model]] = {
+OBJECT_KINDS: dict[str, Callable[[dict[str, Any], np.random.Generator], Model]] = {  # things that rest on surfaces
     "cereal_box": cereal_box,
     "canister": canister,
     "clock": clock,
@@ -289,9 +257,6 @@ OBJECT_KINDS: dict[str, Callable[[dict[str, Any], np.random.Generator], Model]] 
     "bottle": bottle,
     "lamp": lamp,
 }
-FURNITURE_KINDS: dict[str, Callable[[dict[str, Any], np.random.Generator], Model]] = {
-    "shelf": shelf,
-    "tray": tray,
-}
+Builder = Callable[[dict[str, Any], np.random.Generator], Model]
 
-__all__ = ["ALONG_Y", "FURNITURE_KINDS", "OBJECT_KINDS", "Model", "rot_y"]
+__all__ = ["ALONG_Y", "OBJECT_KINDS", "Builder", "Model", "rot_y"]

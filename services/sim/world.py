@@ -28,9 +28,9 @@ import pybullet_data
 
 from common.geometry import PinholeIntrinsics, camera_pose
 from common.messages import BasePose, GroundTruth, GroundTruthObject, OccupancyMap, RobotDescription
-from services.sim import catalog
+from services.sim import catalog, layout
 from services.sim.meshes import mtl_text
-from services.sim.relations import Item, compute_relations
+from services.sim.relations import compute_relations
 from services.sim.scenario import Scenario, ScenarioError
 
 log = logging.getLogger("scout.sim.world")
@@ -93,6 +93,16 @@ def _quat_yaw(yaw_rad: float) -> list[float]:
     return list(p.getQuaternionFromEuler([0.0, 0.0, yaw_rad]))
 
 
+def quat_from_matrix(R: np.ndarray) -> list[float]:
+    """pybullet quaternion (x, y, z, w) of a rotation matrix."""
+    m = np.asarray(R, dtype=float)
+    w = math.sqrt(max(0.0, 1.0 + m[0, 0] + m[1, 1] + m[2, 2])) / 2.0
+    x = math.copysign(math.sqrt(max(0.0, 1.0 + m[0, 0] - m[1, 1] - m[2, 2])) / 2.0, m[2, 1] - m[1, 2])
+    y = math.copysign(math.sqrt(max(0.0, 1.0 - m[0, 0] + m[1, 1] - m[2, 2])) / 2.0, m[0, 2] - m[2, 0])
+    z = math.copysign(math.sqrt(max(0.0, 1.0 - m[0, 0] - m[1, 1] + m[2, 2])) / 2.0, m[1, 0] - m[0, 1])
+    return [x, y, z, w]
+
+
 def _rot2(yaw_rad: float) -> np.ndarray:
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     return np.array([[c, -s], [s, c]])
@@ -102,8 +112,9 @@ class World:
     """A built scene in its own pybullet DIRECT client. Not thread-safe: use it from one thread at a time."""
 
     def __init__(self, scenario: Scenario, *, renderer: Literal["egl", "tiny"], width: int | None = None,
-                 height: int | None = None) -> None:
+                 height: int | None = None, dynamic_objects: bool = False) -> None:
         self.scenario = scenario
+        self._dynamic_objects = dynamic_objects
         cam = scenario.camera
         self.width = int(width or cam.width)
         self.height = int(height or cam.height)
@@ -128,13 +139,13 @@ class World:
     # -- construction ---------------------------------------------------------------------------------------------
     @classmethod
     def from_scenario(cls, scenario: Scenario, *, renderer: RendererName = "auto", width: int | None = None,
-                      height: int | None = None) -> World:
+                      height: int | None = None, dynamic_objects: bool = False) -> World:
         """Build the scene. ``renderer="auto"`` uses EGL when it loads and renders, else TinyRenderer."""
         if renderer not in ("auto", "egl", "tiny"):
             raise ValueError(f"renderer must be auto, egl or tiny, got {renderer!r}")
         if renderer in ("auto", "egl"):
             try:
-                world = cls(scenario, renderer="egl", width=width, height=height)
+                world = cls(scenario, renderer="egl", width=width, height=height, dynamic_objects=dynamic_objects)
             except RuntimeError as exc:
                 if renderer == "egl":
                     raise
@@ -146,7 +157,7 @@ class World:
                 if renderer == "egl":
                     raise RuntimeError("EGL renderer loaded but renders blank frames")
                 log.info("EGL renders blank frames, using TinyRenderer")
-        return cls(scenario, renderer="tiny", width=width, height=height)
+        return cls(scenario, renderer="tiny", width=width, height=height, dynamic_objects=dynamic_objects)
 
     def _load_egl(self) -> None:
         loader = pkgutil.get_loader("eglRenderer")
@@ -170,88 +181,95 @@ class World:
         obj.write_text(model.mesh.obj_text(mtl_name=f"{stem}.mtl"))
         return obj
 
-    def _body_from_model(self, stem: str, model: catalog.Model, pos: tuple[float, float, float], yaw_rad: float,
-                         *, collision: bool = True) -> int:
+    def _body_from_model(self, stem: str, model: catalog.Model, pos: tuple[float, float, float] | np.ndarray,
+                         R: np.ndarray, *, mass_kg: float = 0.0) -> int:
         obj = str(self._write_model(stem, model))
         cid = self.client
         vis = p.createVisualShape(p.GEOM_MESH, fileName=obj, physicsClientId=cid)
-        col = (p.createCollisionShape(p.GEOM_MESH, fileName=obj, flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
-                                      physicsClientId=cid) if collision else -1)
+        # Static bodies collide as their exact triangles; a dynamic one (the physics check) needs a convex hull.
+        flags = p.GEOM_FORCE_CONCAVE_TRIMESH if mass_kg == 0 else 0
+        col = p.createCollisionShape(p.GEOM_MESH, fileName=obj, flags=flags, physicsClientId=cid)
         if vis < 0:
             raise RuntimeError(f"pybullet could not load the generated mesh {obj}")
-        return p.createMultiBody(baseMass=0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
-                                 basePosition=list(pos), baseOrientation=_quat_yaw(yaw_rad), physicsClientId=cid)
-
-    @staticmethod
-    def _world_box(model: catalog.Model, pos: tuple[float, float, float], yaw_rad: float) -> tuple[np.ndarray, ...]:
+        # A dynamic body's centre of mass is its box centre (pybullet's default is the frame origin, the bottom).
         V = model.mesh.vertices()
-        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        W = V @ R.T + np.asarray(pos)
-        return W.min(axis=0), W.max(axis=0)
+        com = ((V.min(axis=0) + V.max(axis=0)) / 2.0).tolist() if mass_kg > 0 else [0.0, 0.0, 0.0]
+        return p.createMultiBody(baseMass=mass_kg, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
+                                 basePosition=[float(v) for v in pos], baseOrientation=quat_from_matrix(R),
+                                 baseInertialFramePosition=com, physicsClientId=cid)
 
     def _build(self) -> None:
         sc = self.scenario
-        room = sc.room
         rng_for = lambda name: np.random.default_rng(zlib.crc32(name.encode()))  # noqa: E731  (stable textures)
-        sx, sy, wt, wh = room.size_x_m, room.size_y_m, room.wall_thickness_m, room.wall_height_m
+        room = sc.room
         self.static_bodies: list[int] = []
-        floor = catalog.floor_slab((sx + 2 * wt, sy + 2 * wt), rng_for("floor"))
-        self.static_bodies.append(self._body_from_model("floor", floor, (0.0, 0.0, 0.0), 0.0))
-        walls = [(0, sy / 2 + wt / 2, sx + 2 * wt, wt), (0, -sy / 2 - wt / 2, sx + 2 * wt, wt),
-                 (sx / 2 + wt / 2, 0, wt, sy), (-sx / 2 - wt / 2, 0, wt, sy)]
-        for i, (cx, cy, lx, ly) in enumerate(walls):
-            wall = catalog.wall_slab((lx, ly, wh), rng_for(f"wall{i}"))
-            self.static_bodies.append(self._body_from_model(f"wall{i}", wall, (cx, cy, 0.0), 0.0))
+        floor = catalog.floor_slab((room.size_x_m + 2 * room.wall_thickness_m,
+                                    room.size_y_m + 2 * room.wall_thickness_m), rng_for("floor"))
+        self.static_bodies.append(self._body_from_model("floor", floor, (0.0, 0.0, 0.0), np.eye(3)))
+        for i, wall in enumerate(layout.wall_boxes(sc)):
+            size = tuple(float(v) for v in 2 * wall.half)
+            model = catalog.wall_slab(size, rng_for(f"wall{i}"))  # type: ignore[arg-type]
+            base = (float(wall.center[0]), float(wall.center[1]), 0.0)
+            self.static_bodies.append(self._body_from_model(f"wall{i}", model, base, wall.R))
 
+        models = layout.build_models(sc, rng_for)
+        placed = {pl.name: pl for pl in layout.place_scene(sc, models)}
         self.entities: list[Entity] = []
-        items: list[Item] = []
-        models: dict[str, catalog.Model] = {}
-        fid: dict[str, int] = {}
+        self._placed: list[layout.Placed] = []
+        self._dynamic: list[int] = []
         for f in sc.furniture:
-            model = catalog.FURNITURE_KINDS[f.kind](f.params, rng_for(f.name))
-            pos = (f.x_m, f.y_m, 0.0)
-            body = self._body_from_model(f"f_{len(self.entities)}", model, pos, f.yaw_rad)
-            lo, hi = self._world_box(model, pos, f.yaw_rad)
-            oid = len(self.entities)
-            fid[f.name] = oid
-            models[f.name] = model
-            self.entities.append(Entity(object_id=oid, name=f.name, label=f.label, kind="furniture", body=body,
-                                        box_min=lo, box_max=hi, yaw_rad=f.yaw_rad, x_m=f.x_m, y_m=f.y_m, z_m=0.0))
-            items.append(Item(object_id=oid, box_min=lo, box_max=hi, surface=("floor",), support_id=None,
-                              surface_z_m=0.0, is_container=model.container_rim_m is not None,
-                              rim_z_m=model.container_rim_m))
-        names = {f.name: fid[f.name] for f in sc.furniture}
+            pl = placed[f.name]
+            body = self._body_from_model(f"f_{pl.object_id}", models[f.name], pl.position, pl.R)
+            self._add_entity(pl, f.label, "furniture", body)
+        n_f = len(sc.furniture)
         for i, o in enumerate(sc.objects):
-            names[o.name] = len(sc.furniture) + i
-        for o in sc.objects:
-            fur = next(f for f in sc.furniture if f.name == o.on)
-            support = models[o.on]
-            if not support.support_tops_m:
-                raise ScenarioError(f"{sc.path}: object {o.name!r}: furniture {o.on!r} has no surface to rest on")
-            z = support.support_tops_m[o.level]
-            xy = np.array([fur.x_m, fur.y_m]) + _rot2(fur.yaw_rad) @ np.array([o.depth_m, o.lateral_m])
-            yaw = float(fur.yaw_rad + o.yaw_rad)
-            oid = len(self.entities)
+            oid = n_f + i
             if o.kind == "urdf":
+                host = next((e for e in self.entities if e.name == o.on), None)
+                z = layout.surface_height_m(placed.get(o.on), models.get(o.on), o.level) if host else 0.0
+                xy = (np.array([o.lateral_m, o.depth_m]) if host is None
+                      else np.array([host.x_m, host.y_m]) + _rot2(host.yaw_rad) @ np.array([o.depth_m, o.lateral_m]))
+                yaw = o.yaw_rad + (host.yaw_rad if host else 0.0)
                 body, lo, hi = self._load_urdf(o.asset, o.scale, (float(xy[0]), float(xy[1]), z), yaw)
+                R = layout.rot_z(yaw)
+                pl = layout.Placed(object_id=oid, name=o.name, role="object", support=o.on, level=o.level,
+                                   position=np.array([xy[0], xy[1], z]), R=R, local_min=lo - [xy[0], xy[1], z],
+                                   local_max=hi - [xy[0], xy[1], z], surface_z_m=z, world_min=lo, world_max=hi)
             else:
-                model = catalog.OBJECT_KINDS[o.kind](o.params, rng_for(o.name))
-                pos = (float(xy[0]), float(xy[1]), float(z))
-                body = self._body_from_model(f"o_{oid}", model, pos, yaw)
-                lo, hi = self._world_box(model, pos, yaw)
-            self.entities.append(Entity(object_id=oid, name=o.name, label=o.label, kind="object", body=body,
-                                        box_min=lo, box_max=hi, yaw_rad=yaw, x_m=float(xy[0]), y_m=float(xy[1]),
-                                        z_m=float(z)))
-            items.append(Item(object_id=oid, box_min=lo, box_max=hi, surface=(fid[o.on], o.level),
-                              support_id=fid[o.on], surface_z_m=float(z),
-                              part_of=names[o.part_of] if o.part_of else None))
-        self._items = items
-        self._check_overlaps()
+                pl = placed[o.name]
+                dynamic = self._dynamic_objects and pl.role == "object"
+                body = self._body_from_model(f"o_{oid}", models[o.name], pl.position, pl.R,
+                                             mass_kg=0.2 if dynamic else 0.0)
+                if dynamic:
+                    self._dynamic.append(body)
+            self._add_entity(pl, o.label, "object", body)
+        self._items = layout.relation_items(sc, self._placed, models)
         top = max(int(b) for b in [*self.static_bodies, *(e.body for e in self.entities)])
         self._lut = np.full(top + 2, -1, dtype=np.int32)  # body uid -> object id; index -1 (no body) -> -1
         for e in self.entities:
             self._lut[e.body] = e.object_id
+
+    def _add_entity(self, pl: layout.Placed, label: str, kind: str, body: int) -> None:
+        self._placed.append(pl)
+        self.entities.append(Entity(object_id=pl.object_id, name=pl.name, label=label, kind=kind, body=body,
+                                    box_min=pl.world_min.copy(), box_max=pl.world_max.copy(), yaw_rad=pl.yaw_rad,
+                                    x_m=float(pl.position[0]), y_m=float(pl.position[1]),
+                                    z_m=float(pl.position[2])))
+
+    def settle(self, *, steps: int = 120, dt_s: float = 1.0 / 240.0) -> dict[str, float]:
+        """Physics check (world built with ``dynamic_objects=True``): let gravity act for ``steps`` steps and
+        return how far (m) each object's centre of mass moved; a scene at rest moves nothing."""
+        if not self._dynamic_objects:
+            raise ValueError("settle() needs a world built with dynamic_objects=True")
+        cid = self.client
+        before = {b: np.array(p.getBasePositionAndOrientation(b, physicsClientId=cid)[0]) for b in self._dynamic}
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        p.setTimeStep(dt_s, physicsClientId=cid)
+        for _ in range(steps):
+            p.stepSimulation(physicsClientId=cid)
+        names = {e.body: e.name for e in self.entities}
+        return {names[b]: float(np.linalg.norm(np.array(p.getBasePositionAndOrientation(b, physicsClientId=cid)[0])
+                                               - x0)) for b, x0 in before.items()}
 
     def _load_urdf(self, asset: str, scale: float, pos: tuple[float, float, float],
                    yaw_rad: float) -> tuple[int, np.ndarray, np.ndarray]:
@@ -268,16 +286,6 @@ class World:
         p.resetBasePositionAndOrientation(body, shifted, _quat_yaw(yaw_rad), physicsClientId=self.client)
         lo, hi = (np.array(v) for v in p.getAABB(body, physicsClientId=self.client))
         return body, lo, hi
-
-    def _check_overlaps(self) -> None:
-        """Objects whose boxes interpenetrate by more than 5 mm are a scene-file mistake: say which."""
-        objs = [e for e in self.entities if e.kind == "object"]
-        for i, a in enumerate(objs):
-            for b in objs[i + 1 :]:
-                overlap = np.minimum(a.box_max, b.box_max) - np.maximum(a.box_min, b.box_min)
-                if np.all(overlap > 0.005):
-                    log.warning("objects overlap", extra={"fields": {"a": a.name, "b": b.name,
-                                                                      "overlap_m": overlap.round(3).tolist()}})
 
     # -- rendering ------------------------------------------------------------------------------------------------
     @property

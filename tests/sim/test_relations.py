@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.sim.relations import Item, compute_relations, footprint_gap_m, segment_hits_rect
+from services.sim.relations import (
+    Item,
+    compute_relations,
+    convex_hull_xy,
+    footprint_gap_m,
+    footprint_halfplanes,
+    segment_hits_convex,
+    segment_hits_rect,
+)
 
 
 def box(oid: int, x0: float, x1: float, *, y0: float = 0.0, y1: float = 0.1, z0: float = 0.4, z1: float = 0.5,
@@ -63,3 +71,70 @@ def test_geometry_helpers() -> None:
     assert segment_hits_rect(np.array([0.0, 0.0]), np.array([1.0, 1.0]), np.array([0.4, 0.4]), np.array([0.6, 0.6]))
     assert not segment_hits_rect(np.array([0.0, 0.0]), np.array([1.0, 0.0]), np.array([0.4, 0.1]),
                                  np.array([0.6, 0.2]))
+
+
+def test_paper_rule_row_of_three_and_another_board() -> None:
+    # A B C in a row on board 0; D stands on board 1 of the same shelf, right above B.
+    a, b, c = box(1, 0.0, 0.1), box(2, 0.15, 0.25), box(3, 0.30, 0.40)
+    d = box(4, 0.15, 0.25, surface=(0, 1), z0=0.8, z1=0.9, surface_z=0.8)
+    rs = compute_relations([SHELF, a, b, c, d])  # default: the paper's rule, no distance bound
+    assert rel(rs, "next_to") == {(1, 2), (2, 3)}  # B lies between A and C; D is on another board
+    assert not any(4 in pair for pair in rel(rs, "next_to"))
+    assert rel(rs, "on") == {(1, 0), (2, 0), (3, 0), (4, 0)}
+
+
+def test_paper_rule_has_no_distance_bound_but_max_gap_still_can() -> None:
+    far = [SHELF, box(1, -0.9, -0.8), box(2, 0.8, 0.9)]  # 1.6 m apart, nothing between them
+    assert rel(compute_relations(far, max_gap_m=None), "next_to") == {(1, 2)}
+    assert rel(compute_relations(far, max_gap_m=0.3), "next_to") == set()
+
+
+def test_touching_neighbours_do_not_block_and_rotated_footprint_blocks_what_it_covers() -> None:
+    # 2 touches 1 and 3 exactly: the 2 mm shrink keeps 1-2 and 2-3 next to each other, 1-3 blocked.
+    row = [SHELF, box(1, 0.0, 0.1), box(2, 0.1, 0.2), box(3, 0.2, 0.3)]
+    assert rel(compute_relations(row), "next_to") == {(1, 2), (2, 3)}
+    # A 45-degree-yawed square between 1 and 3 but off their line (y 0.05): its world box reaches the line, its
+    # oriented footprint (a diamond with its lower corner at y 0.07) does not.
+    diamond_xy = np.array([[0.5, 0.07], [0.57, 0.14], [0.5, 0.21], [0.43, 0.14]])
+    lo = np.array([0.43, 0.04, 0.4])  # a world box taller in y than the diamond: the yawed object's loose box
+    hi = np.array([0.57, 0.21, 0.5])
+    ends = [SHELF, box(1, 0.0, 0.1), box(3, 0.9, 1.0)]
+    loose = Item(object_id=5, box_min=lo, box_max=hi, surface=(0, 0), support_id=0, surface_z_m=0.4)
+    tight = Item(object_id=5, box_min=lo, box_max=hi, surface=(0, 0), support_id=0, surface_z_m=0.4,
+                 footprint_xy_m=diamond_xy)
+    assert (1, 3) not in rel(compute_relations([*ends, loose]), "next_to")
+    assert (1, 3) in rel(compute_relations([*ends, tight]), "next_to")
+    # Moved onto the line, the diamond blocks.
+    on_line = Item(object_id=5, box_min=lo, box_max=hi, surface=(0, 0), support_id=0, surface_z_m=0.4,
+                   footprint_xy_m=diamond_xy - np.array([0.0, 0.05]))
+    assert (1, 3) not in rel(compute_relations([*ends, on_line]), "next_to")
+
+
+def test_convex_segment_test_matches_the_rectangle_test() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        p, q = rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2)
+        lo = rng.uniform(-0.8, 0.3, 2)
+        hi = lo + rng.uniform(0.05, 0.5, 2)
+        it = Item(object_id=0, box_min=np.r_[lo, 0.0], box_max=np.r_[hi, 1.0], surface=("floor",), support_id=None,
+                  surface_z_m=0.0)
+        corners = np.array([[lo[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]], [hi[0], lo[1]]])  # any order
+        as_poly = Item(object_id=0, box_min=it.box_min, box_max=it.box_max, surface=("floor",), support_id=None,
+                       surface_z_m=0.0, footprint_xy_m=corners)
+        want = segment_hits_rect(p, q, lo + 0.002, hi - 0.002)
+        assert segment_hits_convex(p, q, footprint_halfplanes(it, shrink_m=0.002)) == want
+        assert segment_hits_convex(p, q, footprint_halfplanes(as_poly, shrink_m=0.002)) == want
+
+
+def test_footprint_from_all_corners_of_a_rolled_box() -> None:
+    # 8 corners of a box rolled about x, dropped to xy: repeated and interior points must not matter.
+    square = np.array([[0.4, 0.0], [0.6, 0.0], [0.6, 0.1], [0.4, 0.1]])
+    top_face = square + np.array([0.0, 0.02])  # a rolled box: its top face is shifted in y
+    corners = np.vstack([square, top_face, [[0.5, 0.05]]])  # and a point inside
+    hull = convex_hull_xy(corners)
+    assert len(hull) == 4 and {tuple(np.round(c, 6)) for c in hull} == {(0.4, 0.0), (0.6, 0.0), (0.6, 0.12),
+                                                                        (0.4, 0.12)}
+    it = Item(object_id=5, box_min=np.array([0.4, 0.0, 0.4]), box_max=np.array([0.6, 0.12, 0.5]), surface=(0, 0),
+              support_id=0, surface_z_m=0.4, footprint_xy_m=corners)
+    ends = [SHELF, box(1, 0.0, 0.1), box(3, 0.9, 1.0)]
+    assert (1, 3) not in rel(compute_relations([*ends, it]), "next_to")  # the segment y = 0.05 crosses it
