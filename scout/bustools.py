@@ -76,9 +76,11 @@ def pubsub_keys() -> list[str]:
 
 
 def status(node: Node, *, timeout_s: float = 2.0) -> dict[str, Any]:
-    """Alive services and their counters."""
-    alive = sorted(node.alive_services(timeout_s=timeout_s))
-    out: dict[str, Any] = {"robot": node.bus.robot, "alive": alive, "stats": {}}
+    """Alive services (not counting ``node`` itself), the SCOUT services among them that are missing, and every
+    alive service's counters (``None`` for one that did not answer within ``timeout_s``)."""
+    alive = sorted(node.alive_services(timeout_s=timeout_s) - {node.service})
+    out: dict[str, Any] = {"robot": node.bus.robot, "alive": alive,
+                           "missing": [s for s in K.SERVICES if s not in alive], "stats": {}}
     for name in alive:
         stats = node.get_stats(name, timeout_s=timeout_s)
         out["stats"][name] = None if stats is None else {"uptime_s": round(stats.uptime_s, 1), **stats.counters}

@@ -1,8 +1,11 @@
 """Process supervision for the ``scout`` launcher: start services, restart the ones that die, stop them all.
 
 Each service is a separate ``python -m services.<name>`` process (spawned, never forked, so that no Zenoh session
-is inherited). Restart policy is compose's ``on-failure``: a service that exits with a non-zero code or a signal is
-restarted after an exponential backoff; a clean exit (code 0) is not. Output goes to ``<log_dir>/<name>.log``.
+is inherited). Restart policy is compose's ``on-failure``, for crashes only: a service that dies of a signal or
+exits with a non-zero code is restarted after an exponential backoff; a clean exit (code 0) is not, and neither is
+exit code 2, which every service uses for a bad configuration or input file (``common.service``): restarting it
+would only fail again. Such a service is recorded in ``Supervisor.config_errors`` with its own error line, for the
+launcher to print and stop on. Output goes to ``<log_dir>/<name>.log``.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from common.log import kv
 
 log = logging.getLogger("scout.launcher")
 REPO_ROOT = Path(__file__).resolve().parents[1]
+CONFIG_ERROR_EXIT_CODE = 2  # common.service: bad configuration or input file; final, never restarted
+_ERROR_TAIL_BYTES = 64 * 1024  # how much of a failed service's log is searched for its error line
 
 
 @dataclass(kw_only=True)
@@ -43,6 +48,20 @@ class _Child:
     next_start_s: float = 0.0
     started_s: float = 0.0
     failed: bool = False
+    log_offset_bytes: int = 0  # size of the log file when this process was started: its own output follows
+
+
+def error_line(log_path: Path, *, service: str, offset_bytes: int = 0) -> str:
+    """The line a failed service printed about why it failed: its last ``<service>: ...`` line (what
+    ``common.service`` prints on exit code 2), else its last non-empty line; "" when the log has nothing."""
+    try:
+        with open(log_path, "rb") as f:
+            f.seek(max(offset_bytes, f.seek(0, 2) - _ERROR_TAIL_BYTES))
+            lines = [ln.strip() for ln in f.read().decode(errors="replace").splitlines() if ln.strip()]
+    except OSError as exc:
+        return f"(log {log_path} unreadable: {exc.strerror})"
+    own = [ln for ln in lines if ln.startswith(f"{service}: ")]
+    return (own or lines or [""])[-1]
 
 
 class Supervisor:
@@ -64,13 +83,19 @@ class Supervisor:
         self.base_env = dict(os.environ if base_env is None else base_env)
         self.backoff_s, self.max_backoff_s, self.max_restarts = backoff_s, max_backoff_s, max_restarts
         self.on_event = on_event or (lambda _msg: None)
+        self.config_errors: dict[str, str] = {}  # service -> its error line, for services that exited with code 2
         self.log_dir.mkdir(parents=True, exist_ok=True)
+
+    def log_path(self, name: str) -> Path:
+        """The log file of service ``name``."""
+        return self.log_dir / f"{name}.log"
 
     def _spawn(self, child: _Child) -> None:
         spec = child.spec
         env = {**self.base_env, "PYTHONUNBUFFERED": "1", **spec.env}
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), self.base_env.get("PYTHONPATH", "")]))
-        with open(self.log_dir / f"{spec.name}.log", "ab") as out:
+        with open(self.log_path(spec.name), "ab") as out:
+            child.log_offset_bytes = out.tell()
             child.popen = subprocess.Popen(
                 [sys.executable, "-m", spec.module, *spec.args],
                 env=env,
@@ -105,6 +130,13 @@ class Supervisor:
                 continue
             name = child.spec.name
             child.popen = None
+            if code == CONFIG_ERROR_EXIT_CODE:
+                child.failed = True
+                line = error_line(self.log_path(name), service=name, offset_bytes=child.log_offset_bytes)
+                self.config_errors[name] = line
+                self.on_event(f"{name} exited with code 2 (bad configuration or input; not restarted): {line}")
+                log.info("service misconfigured, not restarted", extra=kv(service=name, error=line))
+                continue
             if code == 0 or child.spec.restart == "no":
                 self.on_event(f"{name} exited with code {code}")
                 child.failed = True  # a clean exit is final, as under compose's on-failure policy
@@ -141,3 +173,11 @@ class Supervisor:
                 child.popen.kill()
                 codes[name] = child.popen.wait(timeout=5)
         return codes
+
+    def kill(self) -> None:
+        """SIGKILL every running service now (a second Ctrl-C: the user will not wait for a clean stop)."""
+        for child in self.children.values():
+            child.failed = True
+            if child.popen is not None and child.popen.poll() is None:
+                log.warning("killing service", extra=kv(service=child.spec.name, pid=child.popen.pid))
+                child.popen.kill()

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +41,29 @@ def f1_at_observations(points: list[tuple[int, float, float]], counts: tuple[int
     return out
 
 
+def goal_repeats(statuses: list[MissionStatus], *, tolerance_xy_m: float = 0.10,
+                 tolerance_yaw_rad: float = 0.1047) -> tuple[int, int]:
+    """(goals that ask for an earlier achieved pose again, the most goals spent on any one achieved pose), with
+    "again" meaning within the simulator's pose tolerance (default 10 cm, 6 degrees)."""
+    achieved: list[tuple[float, float, float]] = []
+    hits: list[int] = []
+    repeated = 0
+    for st in statuses:
+        if st.goal is not None and achieved:
+            g = st.goal
+            near = [k for k, (x, y, yaw) in enumerate(achieved)
+                    if math.hypot(g.x_m - x, g.y_m - y) <= tolerance_xy_m
+                    and abs(math.remainder(g.yaw_rad - yaw, math.tau)) <= tolerance_yaw_rad]
+            if near:
+                repeated += 1
+                hits[near[0]] += 1
+        if st.achieved_pose is not None:
+            p = st.achieved_pose
+            achieved.append((p.x_m, p.y_m, p.yaw_rad))
+            hits.append(0)
+    return repeated, max(hits, default=0)
+
+
 def mission_summary(
     *, statuses: list[MissionStatus], graph: SceneGraph | None, truth: GroundTruth | None, **labels: Any
 ) -> dict[str, Any]:
@@ -49,6 +73,7 @@ def mission_summary(
                            "coverage": round(last.coverage, 4), "mean_entropy": round(last.mean_entropy, 4),
                            "max_entropy": round(last.max_entropy, 4), "path_length_m": round(last.path_length_m, 3),
                            "nodes": last.n_nodes, "edges": last.n_edges}
+    out["repeated_goals"], out["max_goals_on_one_pose"] = goal_repeats(statuses)
     if graph is not None and truth is not None:
         score = score_graph(graph, truth)
         d = score.as_dict()

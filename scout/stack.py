@@ -3,6 +3,11 @@
 ``Stack`` either starts every service on this machine (the launcher's own session is the router they connect to,
 over loopback, multicast scouting off) or joins services that already run elsewhere (``connect=...``, as under
 ``docker compose up``). ``run_mission`` starts a mission on the planner and follows its status stream.
+
+The services it starts keep their state (for a restart after a crash) in a folder of this run only
+(``scout.runstate``): fresh every time, removed on exit unless ``keep_state``, seeded from a kept folder only when
+``resume_from`` names one. A service that exits with a configuration error (code 2) ends the stack:
+``Stack.poll`` raises ``ServiceConfigError`` with the service's own error line.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from common.bus import BusConfig, Node, free_port
 from common.config import load_config
 from common.log import kv
 from common.messages import MissionCommand, MissionStatus, SceneGraph
+from scout import runstate
 from scout.launcher import ServiceSpec, Supervisor
 
 log = logging.getLogger("scout.stack")
@@ -49,22 +55,48 @@ class StackOptions:
     publish_segmentation: bool = False
     services: tuple[str, ...] = K.SERVICES
     extra_env: dict[str, dict[str, str]] = field(default_factory=dict)  # per-service environment additions
+    scene_name: str = ""  # recorded with the state, so that a resume can refuse another scene's; default: file stem
+    # Service state: None = a new folder under <out_dir>/state/ for this run only (see scout.runstate); a path =
+    # the caller's folder, used as it is and never removed.
+    state_dir: Path | None = None
+    keep_state: bool = False  # keep this run's state folder on exit (for a later resume_from)
+    resume_from: Path | None = None  # a kept state folder to start from (its graph and sim state are copied)
 
     def __post_init__(self) -> None:
         if self.perception not in ("embedded", "simulated", "openvocab"):
             raise ValueError(f"perception must be embedded, simulated or openvocab, got {self.perception!r}")
+        if not self.scene_name:
+            self.scene_name = Path(self.scenario_path).stem
+
+
+class ServiceConfigError(RuntimeError):
+    """A service exited with code 2 (bad configuration or input file): final, it was not restarted."""
+
+    def __init__(self, errors: dict[str, str], *, log_dir: Path) -> None:
+        self.errors = dict(errors)
+        self.log_dir = log_dir
+        lines = "; ".join(f"{line or f'{name} exited with code 2'}" for name, line in sorted(errors.items()))
+        super().__init__(f"configuration error, not restarted: {lines} (logs in {log_dir})")
 
 
 class Stack:
     """Context manager: start (or join) the services, wait until they are alive, stop them on exit."""
 
-    def __init__(self, opts: StackOptions, *, on_event: Callable[[str], None] | None = None) -> None:
+    def __init__(self, opts: StackOptions, *, on_event: Callable[[str], None] | None = None,
+                 handle_signals: bool = True, stop_timeout_s: float = 8.0) -> None:
+        """``handle_signals=False``: the caller handles SIGINT/SIGTERM (``scout.interrupts``) and sets
+        ``node.stopping`` itself. ``stop_timeout_s``: how long services get to exit on SIGTERM at the end before
+        they are killed (the caller may shorten it, e.g. after an interrupt)."""
         self.opts = opts
         self.on_event = on_event or (lambda msg: log.info(msg))
         self.supervisor: Supervisor | None = None
         self.node: Node | None = None
+        self.handle_signals = handle_signals
+        self.stop_timeout_s = stop_timeout_s
+        self.state_dir: Path | None = None  # the services' state folder of this run (None when joining)
+        self._owns_state_dir = False
 
-    def _service_specs(self, endpoint: str) -> list[ServiceSpec]:
+    def _service_specs(self, endpoint: str, state_dir: Path) -> list[ServiceSpec]:
         o = self.opts
         bus_env = {
             "SCOUT_BUS__MODE": "peer",
@@ -80,11 +112,11 @@ class Stack:
         per_service = {
             "sim": {"SCOUT_SCENARIO": str(o.scenario_path), "SCOUT_SEED": str(o.seed),
                     "SCOUT_PUBLISH_SEGMENTATION": "true" if segmentation else "false",
-                    "SCOUT_STATE_DIR": str((o.out_dir / "sim-state").resolve())},
+                    "SCOUT_STATE_DIR": str((state_dir / "sim").resolve())},
             "perception": {"SCOUT_BACKEND": o.perception, "SCOUT_VOCABULARY": ",".join(o.vocabulary),
                            "SCOUT_SEED": str(o.seed)},
-            "graph": {"SCOUT_STATE_DIR": str((o.out_dir / "graph-state").resolve())},
-            "planner": {"SCOUT_STATE_DIR": str((o.out_dir / "planner-state").resolve())},
+            "graph": {"SCOUT_STATE_DIR": str((state_dir / "graph").resolve())},
+            "planner": {"SCOUT_STATE_DIR": str((state_dir / "planner").resolve())},
         }
         return [
             ServiceSpec(name=name, module=f"services.{name}",
@@ -102,24 +134,52 @@ class Stack:
         else:
             endpoint = f"tcp/127.0.0.1:{o.port or free_port()}"
             bus = BusConfig(mode="router", listen=[endpoint], robot=o.robot, namespace=o.namespace)
-        self.node = Node("launcher", bus)
+        self.node = Node("launcher", bus, handle_signals=self.handle_signals)
         self.node.open()
         if not o.connect:
-            self.supervisor = Supervisor(self._service_specs(bus.listen[0]), log_dir=o.out_dir / "logs",
-                                         on_event=self.on_event)
-            self.supervisor.start()
+            try:
+                self.state_dir = self._prepare_state_dir()
+                self.supervisor = Supervisor(self._service_specs(bus.listen[0], self.state_dir),
+                                             log_dir=o.out_dir / "logs", on_event=self.on_event)
+                self.supervisor.start()
+            except BaseException:
+                self.__exit__()  # __exit__ is not called when __enter__ raises: release the session and folder
+                raise
         return self
 
+    def _prepare_state_dir(self) -> Path:
+        o = self.opts
+        if o.state_dir is not None:
+            state_dir = o.state_dir
+        else:
+            state_dir = runstate.new_state_dir(o.out_dir, scene=o.scene_name)
+            self._owns_state_dir = True
+        state_dir.mkdir(parents=True, exist_ok=True)
+        if o.resume_from is not None:
+            runstate.copy_resumed(o.resume_from, state_dir)
+        runstate.write_meta(state_dir, runstate.RunMeta(
+            scene=o.scene_name, perception=o.perception, seed=o.seed, created=time.strftime("%Y-%m-%dT%H:%M:%S"),
+            run_id=state_dir.name, resumed_from=str(o.resume_from or "")))
+        return state_dir
+
     def __exit__(self, *exc: object) -> None:
-        if self.supervisor is not None:
-            codes = self.supervisor.stop()
-            log.info("services stopped", extra=kv(exit_codes=codes))
-        if self.node is not None:
-            self.node.close()
+        try:
+            if self.supervisor is not None:
+                codes = self.supervisor.stop(timeout_s=self.stop_timeout_s)
+                log.info("services stopped", extra=kv(exit_codes=codes))
+        finally:
+            if self.node is not None:
+                self.node.close()
+            if self.state_dir is not None and self._owns_state_dir and not self.opts.keep_state:
+                runstate.remove_state_dir(self.state_dir)
 
     def poll(self) -> None:
+        """Restart crashed services (per the supervisor's policy); raises ``ServiceConfigError`` when one exited
+        with a configuration error, which no restart can fix."""
         if self.supervisor is not None:
             self.supervisor.poll()
+            if self.supervisor.config_errors:
+                raise ServiceConfigError(self.supervisor.config_errors, log_dir=self.supervisor.log_dir)
 
     def wait_ready(self, *, timeout_s: float) -> set[str]:
         """Wait for every service's liveliness token; returns the missing ones at the deadline."""
@@ -179,6 +239,8 @@ def run_mission(
     while not pub.has_subscribers and time.monotonic() < deadline and not node.stopping.is_set():
         stack.poll()
         time.sleep(0.05)
+    if node.stopping.is_set():
+        return record  # stopped before the mission began: nothing to start, nothing to stop
     pub.put(command)
     last_activity = time.monotonic()
     while not node.stopping.is_set() and not record.finished:

@@ -27,6 +27,7 @@ import numpy as np
 from common.messages import RELATIONS, MissionStatus
 from scout.evaluation import plots
 from scout.evaluation.stats import suite_stats, to_jsonable, trial_value
+from scout.interrupts import InterruptedRunError
 
 # Table I of the paper: (node precision, node recall, edge precision, edge recall).
 PAPER_TABLE = {
@@ -41,7 +42,9 @@ METRICS = ("node_precision", "node_recall", "edge_precision", "edge_recall")
 DERIVED = ("node_f1", "edge_f1", "edge_strict_precision", "edge_strict_recall", "edge_strict_f1")
 SUITE_METRICS = (("node_precision", "Node precision"), ("node_recall", "Node recall"), ("node_f1", "Node F1"),
                  ("edge_precision", "Edge precision"), ("edge_recall", "Edge recall"), ("edge_f1", "Edge F1"),
-                 ("edge_strict_f1", "Strict edge F1"), ("observations", "Observations"))
+                 ("edge_strict_f1", "Strict edge F1"), ("observations", "Observations"),
+                 ("repeated_goals", "Goals repeating an achieved pose"),
+                 ("max_goals_on_one_pose", "Most goals on one achieved pose"))
 PAIRED_METRICS = (("node_f1", "Node F1"), ("edge_f1", "Edge F1"), ("edge_strict_f1", "Strict edge F1"))
 F1_AT = ("node_f1@10", "node_f1@20", "node_f1@30")
 
@@ -164,7 +167,7 @@ def _suite_tables(st: dict[str, Any], *, seeds: list[int], suite: str, perceptio
     for method, row in st["methods"].items():
         lines += [f"**{method}** ({row['scenes']} scenes, {row['trials']} trials)", "",
                   "| Metric | Mean [95% CI] | Scenes |", "|---|---|---|"]
-        lines += [f"| {title} | {row[m].text(digits=1 if m == 'observations' else 2)} | {row[m].n} |"
+        lines += [f"| {title} | {row[m].text(digits=2 if m.startswith(('node', 'edge')) else 1)} | {row[m].n} |"
                   for m, title in SUITE_METRICS]
         lines.append("")
     a, b = st["method_a"], st["method_b"]
@@ -241,7 +244,10 @@ def run_experiment(
     out_dir: Path,
     on_progress: Callable[[str], None] = print,
 ) -> list[Trial]:
-    """Run every (scenario, method, seed) mission through ``run_one`` and collect the trials."""
+    """Run every (scenario, method, seed) mission through ``run_one`` and collect the trials.
+
+    A mission that ``run_one`` ends with ``InterruptedRunError`` (SIGINT/SIGTERM) is not a trial: the error
+    propagates at once, no further mission starts, and no trial list (so no results table) comes back."""
     trials: list[Trial] = []
     total = len(scenarios) * len(methods) * len(seeds)
     for scenario in scenarios:
@@ -250,7 +256,12 @@ def run_experiment(
                 k = len(trials) + 1
                 on_progress(f"[{k}/{total}] {scenario} {method} seed {seed}")
                 t0 = time.monotonic()
-                summary, statuses = run_one(scenario, method, seed, out_dir / f"{scenario}-{method}-{seed}")
+                try:
+                    summary, statuses = run_one(scenario, method, seed, out_dir / f"{scenario}-{method}-{seed}")
+                except InterruptedRunError as exc:
+                    on_progress(f"[{k}/{total}] {exc} after {time.monotonic() - t0:.0f} s: not a trial; "
+                                f"{len(trials)} of {total} missions had finished")
+                    raise
                 trials.append(Trial(scenario=scenario, method=method, seed=seed, summary=summary,
                                     statuses=statuses, wall_s=time.monotonic() - t0))
                 on_progress(f"[{k}/{total}] done in {trials[-1].wall_s:.0f} s: " + json.dumps(

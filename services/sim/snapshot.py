@@ -1,4 +1,5 @@
-"""Render a scene from a few views to PNGs (RGB, colourised depth, segmentation), so a person can look at it.
+"""Render a scene from a few views to PNGs (RGB, colourised depth with a colour bar in metres, segmentation), so a
+person can look at it.
 
 ``python -m services.sim.snapshot --scenario challenging --out DIR`` (the launcher exposes it as
 ``scout sim snapshot``).
@@ -12,7 +13,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
+from PIL import Image, ImageDraw, ImageFont
 
 from common.messages import BasePose
 from services.sim.scenario import ScenarioError, load_scenario
@@ -32,6 +33,71 @@ def colorize_depth(depth_m: np.ndarray, *, max_m: float | None = None) -> np.nda
     rgb = stops[i] * (1 - f) + stops[i + 1] * f
     rgb[~valid] = 0
     return rgb.astype(np.uint8)
+
+
+def _nice_ticks(top: float, *, max_ticks: int = 6) -> list[float]:
+    """Round tick values from 0 to at most ``top``: a step of 1, 2, 2.5 or 5 times a power of ten."""
+    if top <= 0:
+        return [0.0]
+    raw = top / max(max_ticks - 1, 1)
+    mag = 10.0 ** math.floor(math.log10(raw))
+    step = next(m * mag for m in (1.0, 2.0, 2.5, 5.0, 10.0) if m * mag >= raw)
+    return [round(k * step, 10) for k in range(int(top / step + 1e-9) + 1)]
+
+
+def _font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+    try:
+        return ImageFont.load_default(size=size)  # scalable with FreeType (Pillow >= 10.1)
+    except (TypeError, OSError):
+        return ImageFont.load_default()
+
+
+def depth_with_colorbar(depth_m: np.ndarray, *, max_m: float | None = None) -> np.ndarray:
+    """``colorize_depth`` with a colour bar in metres on its right (and a swatch for "no return", black).
+
+    Returns (H, W + panel, 3) uint8; the image itself is unchanged in the first W columns."""
+    valid = depth_m > 0
+    top = max_m or (float(depth_m[valid].max()) if valid.any() else 1.0)
+    image = colorize_depth(depth_m, max_m=top)
+    h = image.shape[0]
+    font = _font(max(8, min(14, h // 12)))
+    draw_probe = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+
+    def size(text: str) -> tuple[int, int]:
+        x0, y0, x1, y1 = draw_probe.textbbox((0, 0), text, font=font)
+        return x1 - x0, y1 - y0
+
+    header, none_label = "depth [m]", "no return"
+    ticks = _nice_ticks(top, max_ticks=max(2, min(6, h // 30)))
+    labels = [f"{t:g}" for t in ticks]
+    th = max(size(t)[1] for t in [header, none_label, *labels])
+    pad, bar_w = 4, max(6, h // 25)
+    bar_top, swatch = pad + th + pad, th
+    bar_bottom = h - pad - swatch - pad  # last row of the bar
+    if bar_bottom - bar_top < 10:  # too small an image for a readable bar: bar over the full height, no text
+        bar_top, bar_bottom, labels, ticks, header, none_label = 0, h - 1, [], [], "", ""
+    panel_w = pad + max(bar_w + 3 + max((size(t)[0] for t in labels), default=0),
+                        size(header)[0] if header else 0,
+                        swatch + 3 + (size(none_label)[0] if none_label else 0)) + pad
+    panel = Image.new("RGB", (panel_w, h), (255, 255, 255))
+    draw = ImageDraw.Draw(panel)
+    # The bar: the same colour ramp as the image, 0 m at the bottom, ``top`` at the top (pixel centres, so never 0).
+    rows = bar_bottom - bar_top + 1
+    values = (np.arange(rows, 0, -1) - 0.5) / rows * top
+    ramp = colorize_depth(values[:, None].repeat(bar_w, axis=1), max_m=top)
+    panel.paste(Image.fromarray(ramp), (pad, bar_top))
+    draw.rectangle((pad - 1, bar_top - 1, pad + bar_w, bar_bottom + 1), outline=(60, 60, 60))
+    for t, label in zip(ticks, labels, strict=True):
+        y = round(bar_bottom - t / top * (rows - 1))
+        draw.line((pad + bar_w, y, pad + bar_w + 2, y), fill=(40, 40, 40))
+        ty = min(max(y, th // 2 + 1), h - th // 2 - 1)
+        draw.text((pad + bar_w + 3, ty), label, fill=(20, 20, 20), font=font, anchor="lm")
+    if header:
+        draw.text((pad, pad), header, fill=(20, 20, 20), font=font, anchor="lt")
+        sy = h - pad - swatch
+        draw.rectangle((pad, sy, pad + swatch, sy + swatch - 1), fill=(0, 0, 0))
+        draw.text((pad + swatch + 3, sy), none_label, fill=(20, 20, 20), font=font, anchor="lt")
+    return np.concatenate([image, np.asarray(panel)], axis=1)
 
 
 def colorize_segmentation(seg: np.ndarray) -> np.ndarray:
@@ -60,7 +126,8 @@ def default_views(world: World) -> dict[str, BasePose]:
 
 def snapshot(*, scenario: str, out_dir: Path, renderer: str = "auto", width: int | None = None,
              height: int | None = None) -> list[Path]:
-    """Write ``<view>_rgb.png``, ``<view>_depth.png`` and ``<view>_seg.png`` for each default view; returns paths."""
+    """Write ``<view>_rgb.png``, ``<view>_depth.png`` (with its colour bar) and ``<view>_seg.png`` for each default
+    view; returns paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     sc = load_scenario(scenario)
@@ -68,7 +135,7 @@ def snapshot(*, scenario: str, out_dir: Path, renderer: str = "auto", width: int
     with World.from_scenario(sc, renderer=renderer, width=width, height=height) as world:  # type: ignore[arg-type]
         for name, pose in default_views(world).items():
             r = world.render(world.camera_pose_for(pose))
-            for suffix, img in (("rgb", r.rgb), ("depth", colorize_depth(r.depth)),
+            for suffix, img in (("rgb", r.rgb), ("depth", depth_with_colorbar(r.depth)),
                                 ("seg", colorize_segmentation(r.segmentation))):
                 path = out_dir / f"{sc.name}_{name}_{suffix}.png"
                 Image.fromarray(img).save(path)
