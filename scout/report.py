@@ -103,6 +103,7 @@ def write_mission_outputs(
 
         (out_dir / "graph.json").write_text(json.dumps(scene_graph_to_node_link(graph), indent=1))
     summary = mission_summary(statuses=record.statuses, graph=graph, truth=truth, **labels)
+    scene, perception = str(labels.get("scenario", "")), str(labels.get("perception", ""))
     metrics: dict[str, Any] = {"summary": summary}
     if truth is not None:
         (out_dir / "ground_truth.json").write_text(json.dumps(summarize_truth(truth), indent=1))
@@ -111,12 +112,15 @@ def write_mission_outputs(
         f1 = f1_over_observations(record, truth)
         metrics["f1_over_observations"] = f1
         summary.update(f1_at_observations(f1, (10, 20, 30)))
-        plots.plot_f1({labels.get("method", "mission"): f1}, out_dir / "f1.png", title="F1 against observations")
+        plots.plot_f1({labels.get("method", "mission"): f1}, out_dir / "f1.png", title="F1 against observations",
+                      scene=scene, perception=perception)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1))
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     title = " ".join(str(labels[k]) for k in ("scenario", "method") if k in labels)
-    plots.plot_entropy({labels.get("method", "mission"): record.statuses}, out_dir / "entropy.png", title=title)
-    plots.plot_trajectory(record.statuses, occupancy, truth, out_dir / "trajectory.png", title=title)
+    plots.plot_entropy({labels.get("method", "mission"): record.statuses}, out_dir / "entropy.png", title=title,
+                       scene=scene, perception=perception)
+    plots.plot_trajectory(record.statuses, occupancy, truth, out_dir / "trajectory.png", title=title,
+                          scene=scene, perception=perception)
     return summary
 
 

@@ -220,10 +220,10 @@ def _key_legend(kax: plt.Axes, truth: GroundTruth, below: Legend | None, rendere
             leg.remove()
         leg = kax.legend(handles, labels, loc="upper left", bbox_to_anchor=(0.0, top), ncol=ncol, fontsize=fontsize,
                          handlelength=0, handletextpad=0, columnspacing=1.0, borderaxespad=0.0,
-                         title="ground-truth objects\n(number at box = object_id)", title_fontsize=fontsize)
+                         title="ground-truth objects\n(number at box = object_id)", title_fontsize=fontsize,
+                         alignment="left")
         for text, o in zip(leg.get_texts(), truth.objects, strict=True):
             text.set_color(_box_colour(o))
-        leg._legend_box.align = "left"  # type: ignore[attr-defined]  # title flush left, like the entries
         if leg.get_window_extent(renderer).transformed(kax.transAxes.inverted()).y0 >= 0.0:
             break
     assert leg is not None
@@ -303,8 +303,7 @@ def trajectory_figure(
     legend = None
     if handles:
         legend = kax.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.0, 1.0), fontsize=7,
-                            borderaxespad=0.0, title="legend", title_fontsize=7)
-        legend._legend_box.align = "left"  # type: ignore[attr-defined]
+                            borderaxespad=0.0, title="legend", title_fontsize=7, alignment="left")
         kax.add_artist(legend)  # a second kax.legend() (the key) must not replace it
     fig.tight_layout()
     _fit_in_figure(fig, ax)  # final layout (aspect applied): labels are placed in display pixels

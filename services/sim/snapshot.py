@@ -76,7 +76,7 @@ def depth_with_colorbar(depth_m: np.ndarray, *, max_m: float | None = None) -> n
     bar_bottom = h - pad - swatch - pad  # last row of the bar
     if bar_bottom - bar_top < 10:  # too small an image for a readable bar: bar over the full height, no text
         bar_top, bar_bottom, labels, ticks, header, none_label = 0, h - 1, [], [], "", ""
-    panel_w = pad + max(bar_w + 3 + max((size(t)[0] for t in labels), default=0),
+    panel_w = pad + max(bar_w + 4 + max((size(t)[0] for t in labels), default=0),
                         size(header)[0] if header else 0,
                         swatch + 3 + (size(none_label)[0] if none_label else 0)) + pad
     panel = Image.new("RGB", (panel_w, h), (255, 255, 255))
@@ -91,7 +91,7 @@ def depth_with_colorbar(depth_m: np.ndarray, *, max_m: float | None = None) -> n
         y = round(bar_bottom - t / top * (rows - 1))
         draw.line((pad + bar_w, y, pad + bar_w + 2, y), fill=(40, 40, 40))
         ty = min(max(y, th // 2 + 1), h - th // 2 - 1)
-        draw.text((pad + bar_w + 3, ty), label, fill=(20, 20, 20), font=font, anchor="lm")
+        draw.text((pad + bar_w + 4, ty), label, fill=(20, 20, 20), font=font, anchor="lm")
     if header:
         draw.text((pad, pad), header, fill=(20, 20, 20), font=font, anchor="lt")
         sy = h - pad - swatch
