@@ -94,6 +94,7 @@ class Stack:
         self.handle_signals = handle_signals
         self.stop_timeout_s = stop_timeout_s
         self.state_dir: Path | None = None  # the services' state folder of this run (None when joining)
+        self.endpoint = opts.connect  # the hub this launcher talks to (its own listener when it starts one)
         self._owns_state_dir = False
 
     def _service_specs(self, endpoint: str, state_dir: Path) -> list[ServiceSpec]:
@@ -137,6 +138,8 @@ class Stack:
         self.node = Node("launcher", bus, handle_signals=self.handle_signals)
         self.node.open()
         if not o.connect:
+            self.endpoint = bus.listen[0]
+            self.on_event(f"hub listening on {self.endpoint} (other tools: --connect {self.endpoint})")
             try:
                 self.state_dir = self._prepare_state_dir()
                 self.supervisor = Supervisor(self._service_specs(bus.listen[0], self.state_dir),

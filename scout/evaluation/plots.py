@@ -11,6 +11,7 @@ import math
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -18,6 +19,7 @@ matplotlib.use("Agg")  # files only: no display on robots, servers or CI
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.artist import Artist
+from matplotlib.backend_bases import RendererBase
 from matplotlib.legend import Legend
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
@@ -172,7 +174,7 @@ def _place_labels(ax: plt.Axes, items: Sequence[tuple[str, float, float, str]], 
     an artist in ``avoid``, or leave the axes, at the nearest free spot with a thin leader line back to the point.
 
     Needs the final layout (call after ``tight_layout`` and a draw): positions are worked out in display pixels."""
-    renderer = ax.figure.canvas.get_renderer()
+    renderer = _renderer(ax.figure)
     inside = ax.get_window_extent(renderer)
     placed: list[Bbox] = list(avoid)
     texts: list[Text] = []
@@ -206,7 +208,7 @@ def _place_labels(ax: plt.Axes, items: Sequence[tuple[str, float, float, str]], 
     return texts
 
 
-def _key_legend(kax: plt.Axes, truth: GroundTruth, below: Legend | None, renderer: object) -> Legend:
+def _key_legend(kax: plt.Axes, truth: GroundTruth, below: Legend | None, renderer: RendererBase) -> Legend:
     """The numbered key of the ground-truth objects, under ``below`` in the key axes; more columns when long."""
     handles = [Rectangle((0, 0), 0, 0, visible=False) for _ in truth.objects]
     labels = [f"{o.object_id}  {o.label}" for o in truth.objects]
@@ -230,6 +232,11 @@ def _key_legend(kax: plt.Axes, truth: GroundTruth, below: Legend | None, rendere
     return leg
 
 
+def _renderer(fig: Any) -> RendererBase:
+    """The Agg canvas' renderer (what text extents are measured with)."""
+    return fig.canvas.get_renderer()  # type: ignore[no-any-return]
+
+
 def _fit_in_figure(fig: plt.Figure, ax: plt.Axes, pad_px: float = 4.0) -> None:
     """Shrink the subplot area until ``ax`` (title and axis labels included) lies inside the figure, then draw.
 
@@ -237,7 +244,8 @@ def _fit_in_figure(fig: plt.Figure, ax: plt.Axes, pad_px: float = 4.0) -> None:
     x label outside the figure."""
     for _ in range(4):
         fig.canvas.draw()
-        tb, fb = ax.get_tightbbox(fig.canvas.get_renderer()), fig.bbox
+        tb, fb = ax.get_tightbbox(_renderer(fig)), fig.bbox
+        assert tb is not None
         over_top, over_bottom = tb.y1 - (fb.y1 - pad_px), (fb.y0 + pad_px) - tb.y0
         if over_top <= 0 and over_bottom <= 0:
             return
@@ -307,7 +315,7 @@ def trajectory_figure(
         kax.add_artist(legend)  # a second kax.legend() (the key) must not replace it
     fig.tight_layout()
     _fit_in_figure(fig, ax)  # final layout (aspect applied): labels are placed in display pixels
-    renderer = fig.canvas.get_renderer()
+    renderer = _renderer(fig)
     if truth is not None and truth.objects:
         _key_legend(kax, truth, legend, renderer)
         avoid = [legend.get_window_extent(renderer)] if legend is not None else []

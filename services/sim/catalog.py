@@ -48,7 +48,7 @@ def cereal_box(params: dict[str, Any], rng: np.random.Generator) -> Model:
     front = atlas.add(tx.cereal_front(rng, brand=params.get("brand", "CORN FLAKES"), color=color), (2, 2))
     back = atlas.add(tx.cereal_side(rng, color=color), (1, 1))
     side = atlas.add(tx.cereal_side(rng, color=color), (1, 1))
-    top = atlas.add(tx.solid(tuple(max(0, c - 30) for c in color)), (1, 1))
+    top = atlas.add(tx.solid((max(0, color[0] - 30), max(0, color[1] - 30), max(0, color[2] - 30))), (1, 1))
     mesh = Mesh()
     mesh.box((d, w, h), (0, 0, h / 2), {"+x": front, "-x": back, "+y": side, "-y": side, "+z": top, "-z": top})
     return Model(mesh, atlas)

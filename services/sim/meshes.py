@@ -90,9 +90,9 @@ class Mesh:
         ('+x', '-x', '+y', '-y', '+z', '-z'). Side faces show their image upright; the top's image up is -x."""
         h = np.asarray(size, dtype=float) / 2.0
         up_of = {"+z": np.array([-1.0, 0, 0]), "-z": np.array([1.0, 0, 0])}
-        for name, n in (("+x", (1, 0, 0)), ("-x", (-1, 0, 0)), ("+y", (0, 1, 0)), ("-y", (0, -1, 0)),
-                        ("+z", (0, 0, 1)), ("-z", (0, 0, -1))):
-            n = np.asarray(n, dtype=float)
+        for name, axis in (("+x", (1, 0, 0)), ("-x", (-1, 0, 0)), ("+y", (0, 1, 0)), ("-y", (0, -1, 0)),
+                           ("+z", (0, 0, 1)), ("-z", (0, 0, -1))):
+            n = np.asarray(axis, dtype=float)
             u = up_of.get(name, np.array([0.0, 0, 1]))
             r = np.cross(-n, u)
             hn, hr, hu = abs(n @ h), abs(r @ h), abs(u @ h)
@@ -140,14 +140,14 @@ class Mesh:
             cu, cv, hu, hv = (cu0 + cu1) / 2, (cv0 + cv1) / 2, (cu1 - cu0) / 2, (cv1 - cv0) / 2
             ring = [[r * math.cos(t), r * math.sin(t), z] for t in th[:-1]]
             cp = np.array([[0.0, 0.0, z], *ring])
-            ct = np.array([[cu, cv]] + [[cu + hu * math.cos(t), cv + hv * math.sin(t)] for t in th[:-1]])
-            n = np.repeat(np.array([[0.0, 0.0, sign]]), len(cp), axis=0)
+            cap_t = np.array([[cu, cv]] + [[cu + hu * math.cos(t), cv + hv * math.sin(t)] for t in th[:-1]])
+            cap_n = np.repeat(np.array([[0.0, 0.0, sign]]), len(cp), axis=0)
             fan = []
             for i in range(segments):
                 a, b = 1 + i, 1 + (i + 1) % segments
                 fan.append([0, a, b] if sign > 0 else [0, b, a])
-            pw, nw = self._place(cp, n, R, c)
-            self._append(pw, ct, nw, np.array(fan))
+            pw, nw = self._place(cp, cap_n, R, c)
+            self._append(pw, cap_t, nw, np.array(fan))
 
     def ellipsoid(self, *, radii: tuple[float, float, float], center: tuple[float, float, float], uv: UVRect,
                   R: np.ndarray | None = None, lat: int = 10, lon: int = 16) -> None:

@@ -65,7 +65,7 @@ def depth_with_colorbar(depth_m: np.ndarray, *, max_m: float | None = None) -> n
 
     def size(text: str) -> tuple[int, int]:
         x0, y0, x1, y1 = draw_probe.textbbox((0, 0), text, font=font)
-        return x1 - x0, y1 - y0
+        return int(x1 - x0), int(y1 - y0)
 
     header, none_label = "depth [m]", "no return"
     ticks = _nice_ticks(top, max_ticks=max(2, min(6, h // 30)))
