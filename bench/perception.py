@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.messages import BasePose, Frame
+from common.messages import BasePose, Frame, GroundTruth, GroundTruthObject
 from services.perception.backends import build_perceiver
 from services.perception.calibration import calibration_report, fit_temperature
 from services.perception.config import PerceptionConfig
@@ -46,7 +46,7 @@ WEIGHTS = (0.0, 0.25, 0.5, 0.75, 1.0)
 def viewpoints(world: World, n: int) -> list[BasePose]:
     """n base poses on three arcs (1.2-2.0 m) around the shelf front, all looking at the shelf centre."""
     gt = world.ground_truth()
-    shelf = next(o for o in gt.objects if o.label == "shelf")
+    shelf = _target(gt)
     c = (shelf.box_min[:2] + shelf.box_max[:2]) / 2.0
     start = world.start_pose
     front = math.atan2(start.y_m - c[1], start.x_m - c[0])
@@ -64,13 +64,26 @@ def viewpoints(world: World, n: int) -> list[BasePose]:
     return poses[:n]
 
 
+def _target(gt: GroundTruth) -> GroundTruthObject:
+    """What the views look at: the shelf (paper scenes), else the furniture holding the most objects."""
+    shelf = next((o for o in gt.objects if o.label == "shelf"), None)
+    if shelf is not None:
+        return shelf
+    held = defaultdict(int)
+    for r in gt.relations:
+        if r.relation in ("on", "inside"):
+            held[r.object] += 1
+    furniture = [o for o in gt.objects if o.kind == "furniture"]
+    return max(furniture, key=lambda o: held[o.object_id])
+
+
 def random_viewpoints(world: World, n: int, *, seed: int, min_range_m: float = 0.8,
                       max_range_m: float = 3.0, yaw_jitter_deg: float = 20.0) -> list[BasePose]:
     """n seeded base poses uniform in free space at ``min_range_m``-``max_range_m`` from the shelf centre, yawed at
     it +- ``yaw_jitter_deg`` (free: every occupancy cell within the footprint radius + 5 cm is free)."""
     rng = np.random.default_rng(seed)
     gt = world.ground_truth()
-    shelf = next(o for o in gt.objects if o.label == "shelf")
+    shelf = _target(gt)
     c = (shelf.box_min[:2] + shelf.box_max[:2]) / 2.0
     occ = world.occupancy_map(0.05)
     grid = occ.grid
@@ -151,7 +164,12 @@ def calibrate(args: argparse.Namespace) -> None:
         d = data[be]
         if not d["y"]:
             continue
-        S, y, fold = np.array(d["cos"]), np.array(d["y"]), np.array(d["fold"])
+        # Scenes have vocabularies of different sizes: pad with -inf (a label that is not there gets q = 0).
+        width = max(len(c) for c in d["cos"])
+        S = np.full((len(d["cos"]), width), -np.inf)
+        for i, c in enumerate(d["cos"]):
+            S[i, : len(c)] = c
+        y, fold = np.array(d["y"]), np.array(d["fold"])
         tau = fit_temperature(S, y)
         res: dict = {"tau_fitted": tau, "n": len(y)}
         for name, t in (("before_tau30", 30.0), ("before_tau100", 100.0), ("after", tau)):

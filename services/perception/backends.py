@@ -14,10 +14,12 @@ from .text import MiniLMEncoder
 DEFAULT_FUSION_WEIGHT = {"embedded": 0.75, "openvocab": 0.5, "simulated": 0.5}
 
 #: Calibrated temperature tau of q(c) = softmax(tau cos(f_vis, e_c)) per backend: temperature scaling (Guo et al.
-#: 2017, minimum NLL of the true label) on matched instances of rendered frames, fitted by
-#: `.venv/bin/python bench/perception.py --calibrate` (defaults: --views 40 per scene, seed 0, both scenes, scene
-#: vocabularies); numbers in docs/perception.md. openvocab uses the CLIP model's own logit scale instead.
-DEFAULT_TAU = {"embedded": 10.8, "simulated": 33.0}
+#: 2017, minimum NLL of the true label) on matched instances of rendered frames of the TRAIN suite's first 10
+#: scenes, 20 random views each (`scout scenes generate --suite train --size 10 --out out/scenes-train`, then
+#: `bench/perception.py --calibrate --views 20 --scenes <those files>`; output in docs/data/calibrate_train.txt:
+#: embedded 10.09 on 1,350 instances, simulated 26.67 on 2,300). The paper scenes gave 10.8 and 33.0 before the
+#: suites existed. openvocab uses the CLIP model's own logit scale instead.
+DEFAULT_TAU = {"embedded": 10.09, "simulated": 26.67}
 
 
 def resolve_tau(cfg: PerceptionConfig, *, model_logit_scale: float | None = None) -> float:

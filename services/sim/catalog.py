@@ -85,7 +85,8 @@ def clock(params: dict[str, Any], rng: np.random.Generator) -> Model:
     mesh.frustum(r_bottom=r, r_top=r, height=t, center=(0, 0, cz), side_uv=case, top_uv=face, bottom_uv=case,
                  R=FACE_FRONT, segments=32)
     for side in (-1, 1):
-        mesh.box((0.012, 0.01, foot_h + 0.01), (0, side * r * 0.6, (foot_h + 0.01) / 2), chrome)
+        # Feet as deep as the case: a thinner foot lets the clock rock forward or back.
+        mesh.box((t, 0.01, foot_h + 0.01), (0, side * r * 0.6, (foot_h + 0.01) / 2), chrome)
         # Bells: short wide domes above the dial, tilted outwards.
         a = side * 0.55
         bx = (0.0, side * r * 0.62, cz + r * 0.92)
@@ -162,7 +163,9 @@ def teddy(params: dict[str, Any], rng: np.random.Generator) -> Model:
     def e(radii: tuple[float, float, float], c: tuple[float, float, float], uv: Any) -> None:
         mesh.ellipsoid(radii=tuple(v * s for v in radii), center=tuple(v * s for v in c), uv=uv)  # type: ignore[arg-type]
 
-    e((0.017, 0.019, 0.025), (0, 0, 0.025), fur)  # body, resting on the floor with the legs (it sits stably)
+    e((0.017, 0.019, 0.025), (0, 0, 0.025), fur)  # body
+    # A flat seat under the body: the ellipsoids alone touch the ground at three points and the bear tips over.
+    mesh.box((0.03, 0.034, 0.003), (0.002, 0, 0.0015), fur)
     e((0.010, 0.011, 0.014), (0.005, 0, 0.026), light)  # belly
     e((0.015, 0.015, 0.014), (0.002, 0, 0.062), fur)  # head
     e((0.006, 0.007, 0.005), (0.015, 0, 0.058), light)  # snout

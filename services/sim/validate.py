@@ -9,7 +9,7 @@ Rules (each violation names the file, the thing and the rule):
   so a turned object is not checked with its world-aligned box).
 - ``object-furniture``: an object does not reach into furniture other than its own support (floor objects: any).
 - ``support``: an object's footprint lies on its support's free surface (inside side panels, container walls),
-  within ``SUPPORT_TOL_M``: it rests on what it claims.
+  within ``SUPPORT_TOL_M`` (1 mm): it rests on what it claims.
 - ``clearance``: an object fits under whatever hangs above its surface (the next shelf board).
 - ``part-mount``: a part lies on its whole's front face.
 - ``start``: the robot's footprint disc at the start pose is inside the room and clear of walls, furniture and
@@ -30,7 +30,7 @@ from services.sim.catalog import Model
 from services.sim.scenario import FLOOR, Scenario, ScenarioError
 
 OVERLAP_TOL_M = 0.005
-SUPPORT_TOL_M = 0.005
+SUPPORT_TOL_M = 0.001  # an overhang into a side panel or a container wall is a real collision
 CONTACT_M = 0.001  # boxes are shrunk by this much so that things that merely touch are not an overlap
 
 
