@@ -5,10 +5,22 @@ per dataclass field. Nested messages are maps, lists are arrays, and numpy array
 ``{"dtype": str, "shape": [int, ...], "data": bin}`` holding the raw C-order bytes. No pickle and no msgpack
 extension types are used or accepted.
 
-``decode`` checks everything a subscriber must not trust: the schema version, the type tag, every field's type,
-every array's dtype, shape, byte length and finiteness, and each message's own cross-field rules (``_check``).
-It raises ``DecodeError`` with the offending field path; it never returns a half-valid message.
+``decode`` checks everything a subscriber must not trust: the schema version (exactly the int
+``SCHEMA_VERSION``: 1.0 and True are refused), the type tag, every field's type, every numeric field's documented
+range (``bounded``: ids, counts, caps, coordinates), every array's dtype, shape, byte length and finiteness, and
+each message's own cross-field rules (``_check``, ``_check_wire``). It raises ``DecodeError`` whose reason starts
+with the offending field path; it never returns a half-valid message. ``encode`` runs the same checks, so a sender
+cannot put an out-of-range value on the bus either.
 Decoded arrays are read-only views of the payload (``np.frombuffer``): copy before writing.
+
+Ranges (inclusive) shared by several messages:
+- ids (``frame_id``, ``goal_id``): ``0 <= id <= MAX_ID`` (2^63 - 1, what msgpack's int64 carries); where a field
+  documents ``-1`` as "none" (``GoalResult.frame_id``, ``SceneGraph.frame_id``, ``GraphNode.last_frame_id``),
+  ``-1`` is allowed too.
+- a ``BasePose`` (where a robot is: goal results, the robot's start pose, statuses): ``|x_m|, |y_m| <=
+  MAX_COORDINATE_M``, ``|yaw_rad| <= MAX_ABS_YAW_RAD``. A ``Goal``'s coordinates are only required to be finite:
+  the sim checks them against its map's bounds and answers an off-map goal with ``reached=False``.
+- ``MissionCommand.max_observations``: ``1 ..= MAX_OBSERVATIONS``; ``MissionCommand.seed``: ``0 ..= MAX_SEED``.
 """
 
 from __future__ import annotations
@@ -31,6 +43,20 @@ SCHEMA_VERSION = 1
 MAX_ARRAY_BYTES = 64 * 1024 * 1024
 MAX_STR_LEN = 64 * 1024
 MAX_LIST_LEN = 100_000
+
+#: Largest id (frame, goal): msgpack carries signed 64-bit ints, and numpy/JSON consumers must hold them exactly.
+MAX_ID = 2**63 - 1
+#: Largest observation cap of one mission; far above any real run (the paper's cap is 50, a patrol soak 480).
+MAX_OBSERVATIONS = 10_000
+#: Mission seeds are 32-bit (they seed numpy generators).
+MAX_SEED = 2**32 - 1
+#: Bound on any planar coordinate (100 km): keeps grid-index arithmetic finite; maps are checked by their users.
+MAX_COORDINATE_M = 1e5
+#: Bound on a yaw angle: wrapped angles are in [-pi, pi]; a few turns of slack, and cos/sin stay exact enough.
+MAX_ABS_YAW_RAD = 100.0
+#: Mission methods a start command may name (the planner's ``METHODS``).
+MISSION_METHODS = ("scout", "lawnmower")
+MAX_MISSION_ID_LEN = 128
 
 ALLOWED_DTYPES = frozenset({"bool", "uint8", "uint16", "int8", "int32", "int64", "float32", "float64"})
 
@@ -70,6 +96,15 @@ def array_field(
     return field(metadata={"array": spec})
 
 
+def bounded(low: float, high: float, *, default: Any = dataclasses.MISSING) -> Any:
+    """Declare an int or float dataclass field whose value must lie in ``[low, high]`` (checked by ``validate``,
+    so at decode and at encode; the rejection names the field)."""
+    meta = {"range": (low, high)}
+    if default is dataclasses.MISSING:
+        return field(metadata=meta)
+    return field(default=default, metadata=meta)
+
+
 class Message:
     """Base of every top-level message: a frozen, keyword-only dataclass with a ``TYPE`` tag."""
 
@@ -77,6 +112,11 @@ class Message:
 
     def _check(self) -> None:
         """Cross-field rules; raise ``DecodeError`` on violation. Overridden per message."""
+
+    @classmethod
+    def _check_wire(cls, raw: dict[Any, Any]) -> None:
+        """Rules on the raw decoded map, before defaults are filled in (e.g. fields a message must carry
+        explicitly); raise ``DecodeError``. Overridden per message."""
 
 
 M = TypeVar("M")
@@ -245,6 +285,12 @@ def validate(msg: Any, path: str = "") -> None:
     for f in dataclasses.fields(msg):
         value = getattr(msg, f.name)
         sub = f"{path}.{f.name}" if path else f.name
+        if "range" in f.metadata and value is not None:
+            low, high = f.metadata["range"]
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise DecodeError(f"{sub}: expected a number, got {type(value).__name__}")
+            if not low <= value <= high:
+                raise DecodeError(f"{sub}: {value!r} is outside the allowed range [{low}, {high}]")
         if "array" in f.metadata and value is not None:
             if not isinstance(value, np.ndarray):
                 raise DecodeError(f"{sub}: expected a numpy array, got {type(value).__name__}")
@@ -279,6 +325,8 @@ def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
     if not isinstance(raw, dict):
         raise DecodeError(f"top level must be a map, got {type(raw).__name__}")
     schema = raw.get("schema")
+    if type(schema) is not int:  # 1.0 == 1 and True == 1 in Python: neither is the version number 1
+        raise DecodeError(f"schema: must be the integer {SCHEMA_VERSION}, got {schema!r} ({type(schema).__name__})")
     if schema != SCHEMA_VERSION:
         raise DecodeError(
             f"schema version {schema!r} is not supported (this build reads version {SCHEMA_VERSION}); "
@@ -287,6 +335,7 @@ def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
     tag = raw.get("type")
     if tag != cls.TYPE:  # type: ignore[attr-defined]
         raise DecodeError(f"expected message type {cls.TYPE!r}, got {tag!r}")  # type: ignore[attr-defined]
+    cls._check_wire(raw)  # type: ignore[attr-defined]
     msg = _dataclass_from_wire(raw, cls, "")
     validate(msg)
     return msg
@@ -298,20 +347,23 @@ def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
 
 @dataclass(frozen=True, kw_only=True)
 class BasePose:
-    """Planar robot base pose in the world frame."""
+    """Planar robot base pose in the world frame. Ranges: ``|x_m|, |y_m| <= MAX_COORDINATE_M``,
+    ``|yaw_rad| <= MAX_ABS_YAW_RAD``."""
 
-    x_m: float
-    y_m: float
-    yaw_rad: float
+    x_m: float = bounded(-MAX_COORDINATE_M, MAX_COORDINATE_M)
+    y_m: float = bounded(-MAX_COORDINATE_M, MAX_COORDINATE_M)
+    yaw_rad: float = bounded(-MAX_ABS_YAW_RAD, MAX_ABS_YAW_RAD)
 
 
 @dataclass(frozen=True, kw_only=True)
 class Frame(Message):
-    """``sim/frame``: one posed RGB-D image. ``segmentation`` (object id per pixel, -1 = none) is privileged."""
+    """``sim/frame``: one posed RGB-D image. ``segmentation`` (object id per pixel, -1 = none) is privileged.
+
+    Ranges: ``frame_id`` and ``goal_id`` (the goal this frame answers) in ``[0, MAX_ID]``."""
 
     TYPE: ClassVar[str] = "sim.frame"
-    frame_id: int
-    goal_id: int
+    frame_id: int = bounded(0, MAX_ID)
+    goal_id: int = bounded(0, MAX_ID)
     stamp_s: float
     T_world_cam: np.ndarray = array_field("float64", (4, 4))
     intrinsics: PinholeIntrinsics
@@ -331,10 +383,14 @@ class Frame(Message):
 
 @dataclass(frozen=True, kw_only=True)
 class Goal(Message):
-    """``planner/goal``: the next viewpoint and why it was chosen."""
+    """``planner/goal``: the next viewpoint and why it was chosen.
+
+    Ranges: ``goal_id`` in ``[0, MAX_ID]``; ``x_m``, ``y_m``, ``yaw_rad`` any finite float: whether a goal lies on
+    the map is the sim's to judge (it knows the map), and it answers a goal off its map's bounds with a
+    ``GoalResult`` of ``reached=False`` and the reason, which a decode-time refusal could not give."""
 
     TYPE: ClassVar[str] = "planner.goal"
-    goal_id: int
+    goal_id: int = bounded(0, MAX_ID)
     x_m: float
     y_m: float
     yaw_rad: float
@@ -346,13 +402,15 @@ class Goal(Message):
 
 @dataclass(frozen=True, kw_only=True)
 class GoalResult(Message):
-    """``sim/goal_result``: whether the base reached a goal, and the pose it actually achieved."""
+    """``sim/goal_result``: whether the base reached a goal, and the pose it actually achieved.
+
+    Ranges: ``goal_id`` in ``[0, MAX_ID]``; ``frame_id`` in ``[-1, MAX_ID]`` (-1: no frame was rendered)."""
 
     TYPE: ClassVar[str] = "sim.goal_result"
-    goal_id: int
+    goal_id: int = bounded(0, MAX_ID)
     reached: bool
     reason: str = ""
-    frame_id: int = -1  # the frame rendered at the achieved pose, -1 when none
+    frame_id: int = bounded(-1, MAX_ID, default=-1)  # the frame rendered at the achieved pose, -1 when none
     base_pose: BasePose
     T_world_cam: np.ndarray | None = array_field("float64", (4, 4), optional=True)
     path_length_m: float = 0.0
@@ -505,10 +563,12 @@ class Observation:
 
 @dataclass(frozen=True, kw_only=True)
 class Observations(Message):
-    """``perception/observations``: every object observation of one frame (the paper's D_t)."""
+    """``perception/observations``: every object observation of one frame (the paper's D_t).
+
+    Ranges: ``frame_id`` in ``[0, MAX_ID]``."""
 
     TYPE: ClassVar[str] = "perception.observations"
-    frame_id: int
+    frame_id: int = bounded(0, MAX_ID)
     stamp_s: float
     backend: str
     vocabulary_id: str
@@ -534,7 +594,7 @@ class GraphNode:
     entropy: float
     n_detections: int
     bearings_rad: np.ndarray = array_field("float64", (None,))
-    last_frame_id: int = -1
+    last_frame_id: int = bounded(-1, MAX_ID, default=-1)  # -1: never seen in a frame (range [-1, MAX_ID])
     n_points: int = 0
 
 
@@ -551,11 +611,13 @@ class GraphEdge:
 
 @dataclass(frozen=True, kw_only=True)
 class SceneGraph(Message):
-    """``graph/update`` and ``graph/state``: the scene graph G_t after integrating ``frame_id``."""
+    """``graph/update`` and ``graph/state``: the scene graph G_t after integrating ``frame_id``.
+
+    Ranges: ``frame_id`` in ``[-1, MAX_ID]`` (-1: no frame integrated yet)."""
 
     TYPE: ClassVar[str] = "graph.scene_graph"
     version: int
-    frame_id: int
+    frame_id: int = bounded(-1, MAX_ID)
     stamp_s: float
     labels: list[str]
     nodes: list[GraphNode]
@@ -610,20 +672,42 @@ class GraphQueryResult(Message):
 
 @dataclass(frozen=True, kw_only=True)
 class MissionCommand(Message):
-    """``mission/command``: start or stop a mission on the planner."""
+    """``mission/command``: start or stop a mission on the planner.
+
+    Ranges: ``command`` is ``start`` or ``stop``; ``mission_id`` 1 to ``MAX_MISSION_ID_LEN`` printable characters;
+    ``method`` one of ``MISSION_METHODS``; ``max_observations`` in ``[1, MAX_OBSERVATIONS]``; ``seed`` in
+    ``[0, MAX_SEED]``. A ``start`` must carry every field explicitly and nothing else (a command that relies on a
+    default or carries an unknown field is refused: it would start a mission nobody asked for); a ``stop`` may omit
+    the fields after ``mission_id``.
+    """
 
     TYPE: ClassVar[str] = "mission.command"
     command: str  # start | stop
     mission_id: str
     method: str = "scout"  # scout | lawnmower
-    max_observations: int = 50
-    seed: int = 0
+    max_observations: int = bounded(1, MAX_OBSERVATIONS, default=50)
+    seed: int = bounded(0, MAX_SEED, default=0)
+
+    @classmethod
+    def _check_wire(cls, raw: dict[Any, Any]) -> None:
+        if raw.get("command") != "start":
+            return
+        names = [f.name for f in dataclasses.fields(cls)]
+        for name in names:
+            if name not in raw:
+                raise DecodeError(f"{name}: missing (a start command must set every field)")
+        unknown = sorted(repr(k) for k in raw if k not in names and k not in ("schema", "type"))
+        if unknown:
+            raise DecodeError(f"{unknown[0]}: unknown field in a start command")
 
     def _check(self) -> None:
         if self.command not in ("start", "stop"):
-            raise DecodeError(f"command must be start or stop, got {self.command!r}")
-        if self.max_observations < 1:
-            raise DecodeError("max_observations must be >= 1")
+            raise DecodeError(f"command: must be start or stop, got {self.command!r}")
+        if not 1 <= len(self.mission_id) <= MAX_MISSION_ID_LEN or not self.mission_id.isprintable():
+            raise DecodeError(f"mission_id: must be 1 to {MAX_MISSION_ID_LEN} printable characters, "
+                              f"got {self.mission_id[:40]!r}")
+        if self.method not in MISSION_METHODS:
+            raise DecodeError(f"method: must be one of {list(MISSION_METHODS)}, got {self.method[:40]!r}")
 
 
 @dataclass(frozen=True, kw_only=True)

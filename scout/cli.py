@@ -23,7 +23,7 @@ from common import keys as K
 from common.bus import BusConfig, Node
 from common.config import ConfigError, load_config, read_file
 from common.log import setup_logging
-from common.messages import GraphQuery, MissionStatus
+from common.messages import MAX_OBSERVATIONS, MAX_SEED, GraphQuery, MissionStatus
 from scout import runstate
 from scout.bustools import summarize
 from scout.interrupts import InterruptedRunError, SignalWatch
@@ -475,6 +475,8 @@ def int_list(text: str, *, option: str) -> list[int]:
         raise ValueError(f"{option}: expected comma-separated integers, got {text!r}") from exc
     if not values:
         raise ValueError(f"{option}: give at least one value")
+    if option == "--seeds" and not all(0 <= v <= MAX_SEED for v in values):
+        raise ValueError(f"{option}: seeds must be in [0, {MAX_SEED}], got {values}")
     return values
 
 
@@ -482,6 +484,21 @@ def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _observation_cap(text: str) -> int:
+    """An observation cap within the range ``mission.command`` accepts (common/messages.py)."""
+    value = _positive_int(text)
+    if value > MAX_OBSERVATIONS:
+        raise argparse.ArgumentTypeError(f"must be <= {MAX_OBSERVATIONS}, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_SEED}], got {value}")
     return value
 
 
@@ -536,7 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     def scene_args(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--scenario", default="challenging",
                         help="scenario name under scenarios/ or a path (default %(default)s)")
-        sp.add_argument("--seed", type=int, default=0, help="simulator and sensor-model seed (default %(default)s)")
+        sp.add_argument("--seed", type=_seed, default=0, help="simulator and sensor-model seed (default %(default)s)")
         sp.add_argument("--resume", nargs="?", const="latest", default=None, metavar="STATE_DIR",
                         help="start from a kept state (--keep-state) instead of fresh: the newest one of this "
                              "scene under <out>/state/, or STATE_DIR; refused if made for another scene or "
@@ -546,7 +563,8 @@ def build_parser() -> argparse.ArgumentParser:
     stack_args(run, out_default="out/<time>-<scene>-<method>")
     scene_args(run)
     run.add_argument("--method", default="scout", choices=["scout", "lawnmower"], help="default %(default)s")
-    run.add_argument("--max-observations", type=_positive_int, default=50, help="observation cap (default %(default)s)")
+    run.add_argument("--max-observations", type=_observation_cap, default=50,
+                     help="observation cap (default %(default)s)")
     run.add_argument("--record", action="store_true", help="record every bus message to <out>/mission.mcap")
     run.add_argument("--rerun", action="store_true", help="save a Rerun recording to <out>/mission.rrd")
 
@@ -561,7 +579,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--methods", default="scout,lawnmower", help="comma-separated (default %(default)s)")
     ev.add_argument("--seeds", default="0,1,2",
                     help="comma-separated trial seeds (default %(default)s: 3 trials as in the paper)")
-    ev.add_argument("--max-observations", type=_positive_int, default=50,
+    ev.add_argument("--max-observations", type=_observation_cap, default=50,
                     help="observation cap of every mission (default %(default)s)")
     ev.add_argument("--docs", default="", help="also write the table into this Markdown file (docs/results.md)")
     ev.add_argument("--verbose", action="store_true", help="print every mission step")

@@ -5,6 +5,7 @@ path: python -m services.graph
 inputs:
   sim/frame: Frame (depth, T_world_cam, intrinsics) - joined with observations by frame_id; newest frames kept
   perception/observations: Observations of one frame (support points, f_vis, f_text, vocabulary_id)
+  sim/goal_result: GoalResult - frames named by a goal result are evicted from the frame cache last
 queries_made:
   perception/vocabulary: Vocabulary (labels, text embeddings e_c, model_id) - fetched when an unknown vocabulary_id arrives
 outputs:

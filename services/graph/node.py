@@ -9,11 +9,13 @@ import queue
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 
 from common import keys as K
 from common.bus import Node
 from common.log import kv
-from common.messages import Frame, GraphQuery, GraphQueryResult, Observations, SceneGraph, Vocabulary
+from common.memory import node_trimmer
+from common.messages import Frame, GoalResult, GraphQuery, GraphQueryResult, Observations, SceneGraph, Vocabulary
 from common.service import service_main
 from services.graph.config import GraphConfig
 from services.graph.core import Psgg, Vocab
@@ -23,38 +25,105 @@ from services.graph.tsdf import TsdfMap
 log = logging.getLogger("scout.graph")
 
 
+#: A frame waits at most this long in the cache for its observations. Perception answers a frame within a second or
+#: two (the embedded backend takes ~0.4 s, a backlog a few frames more); a frame older than this will never be joined
+#: and only takes a slot a real frame needs (a peer publishing frames whose observations never come).
+FRAME_MAX_AGE_S = 30.0
+#: How many evicted frame ids are remembered, so that observations of an evicted frame do not wait for it: more than
+#: a flood evicts while the worker works through its queue (200 frames/s for ~20 s), at ~100 bytes an id.
+EVICTED_MEMORY = 4096
+#: Frame ids named by the sim's most recent goal results: the frames the mission asked for.
+RECENT_RESULTS = 16
+
+
 class FrameCache:
-    """The most recent frames by frame id (bounded; the oldest ids are evicted), with a wait for one id."""
+    """Frames waiting for their observations, by frame id, with a wait for one id.
 
-    def __init__(self, capacity: int) -> None:
+    Bounded three ways, so that no sender can pin it: at most ``capacity`` frames (the longest-waiting one is evicted
+    first, whatever its id: a high id no longer outlives real frames), at most ``max_age_s`` seconds per frame, and
+    never a frame that is already integrated (``is_integrated``; such a frame is refused at ``put`` and dropped when
+    its observations are refused). Frames the mission asked for (``is_wanted``: the sim's goal results name them)
+    are evicted for capacity only when no other frame is left to evict, so a flood of frames from elsewhere cannot
+    push them out. A frame leaves the cache when ``wait_for`` takes it, or by those bounds.
+    """
+
+    def __init__(self, capacity: int, *, max_age_s: float = FRAME_MAX_AGE_S,
+                 is_integrated: Callable[[int], bool] = lambda _frame_id: False,
+                 is_wanted: Callable[[Frame], bool] = lambda _frame: False,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.capacity = capacity
-        self._frames: OrderedDict[int, Frame] = OrderedDict()
+        self.max_age_s = max_age_s
+        self.is_integrated = is_integrated
+        self.is_wanted = is_wanted
+        self.clock = clock
+        self._frames: OrderedDict[int, tuple[float, Frame]] = OrderedDict()  # arrival order, with arrival time
         self._cond = threading.Condition()
-        self.evicted = 0
-        self._evicted_up_to = -1  # highest frame id evicted unused: waiting for it or older ones is pointless
+        self.evicted = 0  # pushed out by capacity or age before anyone took them
+        self._evicted_ids: OrderedDict[int, None] = OrderedDict()  # the most recent EVICTED_MEMORY of them
+        self._evicted_max_id = -1  # highest evicted id: with increasing ids, older ones cannot come back either
 
-    def put(self, frame: Frame) -> None:
+    def __len__(self) -> int:
         with self._cond:
-            self._frames[frame.frame_id] = frame
+            return len(self._frames)
+
+    def ids(self) -> list[int]:
+        """Cached frame ids, longest-waiting first."""
+        with self._cond:
+            return list(self._frames)
+
+    def _evict(self, frame_id: int) -> None:
+        del self._frames[frame_id]
+        self.evicted += 1
+        self._evicted_max_id = max(self._evicted_max_id, frame_id)
+        self._evicted_ids[frame_id] = None
+        self._evicted_ids.move_to_end(frame_id)
+        while len(self._evicted_ids) > EVICTED_MEMORY:
+            self._evicted_ids.popitem(last=False)
+
+    def _expire(self, now: float) -> None:
+        while self._frames:
+            oldest_id, (arrived, _frame) = next(iter(self._frames.items()))
+            if now - arrived <= self.max_age_s:
+                break
+            self._evict(oldest_id)
+
+    def put(self, frame: Frame) -> bool:
+        """Cache a frame; False (not cached) when its id is already integrated."""
+        if self.is_integrated(frame.frame_id):
+            return False  # its observations would be refused: caching it would only push out a frame that counts
+        with self._cond:
+            now = self.clock()
+            self._frames.pop(frame.frame_id, None)  # a repeated id counts from its latest arrival
+            self._frames[frame.frame_id] = (now, frame)
+            self._evicted_ids.pop(frame.frame_id, None)
+            self._expire(now)
             while len(self._frames) > self.capacity:
-                oldest = min(self._frames)
-                del self._frames[oldest]
-                self._evicted_up_to = max(self._evicted_up_to, oldest)
-                self.evicted += 1
+                unwanted = (fid for fid, (_t, f) in self._frames.items() if not self.is_wanted(f))
+                self._evict(next(unwanted, next(iter(self._frames))))
             self._cond.notify_all()
+        return True
+
+    def discard(self, frame_id: int) -> None:
+        """Drop a frame nobody will take (its observations were refused)."""
+        with self._cond:
+            self._frames.pop(frame_id, None)
 
     def wait_for(self, frame_id: int, *, timeout_s: float, stopping: threading.Event) -> Frame | None:
         """Take frame ``frame_id``, waiting up to ``timeout_s`` for it; None when it did not come."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
-            while frame_id not in self._frames:
-                if frame_id <= self._evicted_up_to and self._frames and frame_id < min(self._frames):
-                    return None  # it was here and was pushed out by newer frames (a flood): it will not come back
+            while True:
+                self._expire(self.clock())
+                if frame_id in self._frames:
+                    return self._frames.pop(frame_id)[1]
+                if frame_id in self._evicted_ids:
+                    return None  # it was here and was pushed out (a flood, or too old): it will not come back
+                if frame_id <= self._evicted_max_id and self._frames and frame_id < min(self._frames):
+                    return None  # older than every cached frame and than one evicted: pushed out long ago
                 left = deadline - time.monotonic()
                 if left <= 0 or stopping.is_set():
                     return None
                 self._cond.wait(min(left, 0.1))
-            return self._frames.pop(frame_id)
 
 
 def vocab_from_message(msg: Vocabulary) -> Vocab:
@@ -75,8 +144,18 @@ class GraphService:
         self.stamp_s = 0.0
         self.tsdf = TsdfMap(cfg.tsdf) if cfg.tsdf.enabled else None
         self.vocabs: dict[str, Vocab] = {}
-        self.frames = FrameCache(cfg.max_frames)
+        # Frame ids named by recent goal results; the tuple is replaced whole, so the cache reads it without a lock.
+        # Membership in the core's set of integrated ids is read from the frame subscriber's thread without
+        # self.lock (held for a whole integration): a set lookup is atomic in CPython, and a frame that races its own
+        # integration is at worst cached once and then aged out.
+        self._result_frame_ids: tuple[int, ...] = ()
+        self.frames = FrameCache(cfg.max_frames, is_integrated=lambda frame_id: frame_id in
+                                 self.core.integrated_frame_ids,
+                                 is_wanted=lambda f: f.frame_id in self._result_frame_ids)
         self.pending: queue.Queue[Observations] = queue.Queue(maxsize=cfg.max_pending_observations)
+        # Observations of frames a goal result named (the mission's own views) skip the queue: behind a flood of other
+        # frames' observations they would wait out the planner's graph timeout, or find the queue full.
+        self.pending_wanted: queue.Queue[Observations] = queue.Queue(maxsize=RECENT_RESULTS)
         self.state_file = state_path(cfg.state_dir) if cfg.state_dir else None
         if self.state_file is not None:
             data = read_state(self.state_file)
@@ -91,10 +170,21 @@ class GraphService:
         self.publisher = node.publisher(K.GRAPH_UPDATE)
 
     # -- bus callbacks (zenoh threads: keep short) --------------------------------------------------------------
+    def on_goal_result(self, result: GoalResult) -> None:
+        if result.frame_id >= 0:
+            self._result_frame_ids = (*self._result_frame_ids[-(RECENT_RESULTS - 1):], result.frame_id)
+
     def on_frame(self, frame: Frame) -> None:
-        self.frames.put(frame)
+        if not self.frames.put(frame):
+            self.node.reject(K.FRAME, f"frame {frame.frame_id} is already integrated: not cached")
 
     def on_observations(self, msg: Observations) -> None:
+        if msg.frame_id in self._result_frame_ids:
+            try:
+                self.pending_wanted.put_nowait(msg)
+                return
+            except queue.Full:
+                pass  # more than RECENT_RESULTS of them waiting: queue it like any other
         try:
             self.pending.put_nowait(msg)
         except queue.Full:
@@ -115,11 +205,21 @@ class GraphService:
         return GraphQueryResult(text=request.text, matches=matches)
 
     # -- worker -------------------------------------------------------------------------------------------------
+    def _next_observations(self) -> Observations | None:
+        """The oldest observations of a frame the mission asked for, else the oldest others (a short wait)."""
+        try:
+            return self.pending_wanted.get_nowait()
+        except queue.Empty:
+            pass
+        try:
+            return self.pending.get(timeout=0.05)  # short: a wanted set arriving meanwhile waits at most this long
+        except queue.Empty:
+            return None
+
     def run_worker(self) -> None:
         while not self.node.stopping.is_set():
-            try:
-                msg = self.pending.get(timeout=0.1)
-            except queue.Empty:
+            msg = self._next_observations()
+            if msg is None:
                 continue
             try:
                 self.handle(msg)
@@ -143,6 +243,7 @@ class GraphService:
     def handle(self, msg: Observations) -> None:
         """Integrate one frame's observations (waiting a bounded time for its frame) and publish the update."""
         if msg.frame_id in self.core.integrated_frame_ids:
+            self.frames.discard(msg.frame_id)  # nobody will take it: left in the cache it would evict real frames
             self.node.reject(K.OBSERVATIONS, f"frame {msg.frame_id} is already integrated")
             return
         vocab = self._vocabulary(msg.vocabulary_id)
@@ -194,6 +295,7 @@ def run(cfg: GraphConfig) -> None:
     """Run the graph service until SIGTERM/SIGINT."""
     with Node("graph", cfg.bus) as node:
         service = GraphService(cfg, node)
+        node.subscribe(K.GOAL_RESULT, service.on_goal_result)
         node.subscribe(K.FRAME, service.on_frame)
         node.subscribe(K.OBSERVATIONS, service.on_observations)
         node.queryable(K.GRAPH_STATE, service.on_state)
@@ -202,7 +304,8 @@ def run(cfg: GraphConfig) -> None:
         worker.start()
         log.info("graph service ready", extra=kv(nodes=len(service.core.nodes), version=service.version,
                                                  tsdf=cfg.tsdf.enabled, state_dir=cfg.state_dir or None))
-        node.spin()
+        # After a burst (a flood, an oversized payload) the freed receive buffers go back to the OS (common/memory.py).
+        node.spin(tick=node_trimmer(node).tick)
         worker.join(timeout=5.0)
 
 

@@ -4,6 +4,7 @@ description: Per-frame open-vocabulary object observations (mask, world support 
 run: python -m services.perception [--config PATH]
 inputs:
   sim/frame: Frame (newest wins; dropped frames counted as dropped.sim/frame)
+  sim/goal_result: GoalResult - a frame that answers a goal is processed first even after a flood overwrote it
 outputs:
   perception/observations: Observations (one per processed frame, possibly empty; backend field names the backend)
 queryables:

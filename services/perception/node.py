@@ -1,16 +1,18 @@
-"""Bus binding of the perception service: sim/frame in (newest wins), perception/observations out, and the
-perception/vocabulary queryable."""
+"""Bus binding of the perception service: sim/frame in (newest wins, except that frames the sim's goal results name
+go first), perception/observations out, and the perception/vocabulary queryable."""
 
 from __future__ import annotations
 
 import logging
 import threading
 import time
+from collections import OrderedDict, deque
 
 from common import keys as K
 from common.bus import Node
 from common.log import kv
-from common.messages import Frame, GroundTruth, Observations
+from common.memory import node_trimmer
+from common.messages import Frame, GoalResult, GroundTruth, Observations
 from common.service import service_main
 
 from .backends import build_perceiver
@@ -18,6 +20,77 @@ from .config import PerceptionConfig
 from .core import Perceiver, validate_frame
 
 GT_RETRY_S = 2.0
+#: Frames kept (by reference, unprocessed) for a goal result that may still name them, and goal results remembered.
+RECENT_FRAMES = 8
+RECENT_RESULTS = 16
+
+
+class GoalFirstMailbox:
+    """Between the frame subscriber and the worker: newest wins, except for the frames the sim rendered for a goal.
+
+    The sim publishes a goal's frame and then, a moment later, its ``GoalResult`` naming that frame. Frames named by
+    a result are "wanted" and are handed out first, in arrival order; every other frame goes to one newest-wins slot
+    (overwriting counts as ``dropped``). So frames from elsewhere on ``sim/frame`` (a replay, a broken or hostile
+    peer, a flood) overwrite each other but not the frame the running mission waits for: the last ``RECENT_FRAMES``
+    arrivals are remembered, and one that a result names later is taken back even if it was overwritten meanwhile.
+    Without a sim on the bus nothing is wanted: plain newest-wins, as before."""
+
+    def __init__(self, *, recent_frames: int = RECENT_FRAMES, recent_results: int = RECENT_RESULTS) -> None:
+        self._cond = threading.Condition()
+        self._recent: OrderedDict[int, Frame] = OrderedDict()  # unprocessed arrivals, oldest first
+        self._recent_max = recent_frames
+        self._named: deque[int] = deque(maxlen=recent_results)  # frame ids named by goal results
+        self._wanted: OrderedDict[int, Frame] = OrderedDict()
+        self._latest: Frame | None = None
+        self.dropped = 0
+        self.promoted = 0  # frames taken back for a goal result after they had been overwritten
+
+    def note_result(self, result: GoalResult) -> None:
+        if result.frame_id < 0:
+            return
+        with self._cond:
+            self._named.append(result.frame_id)
+            frame = self._recent.get(result.frame_id)
+            if frame is None or result.frame_id in self._wanted:
+                return
+            if self._latest is not None and self._latest.frame_id == result.frame_id:
+                self._latest = None
+            else:
+                self.promoted += 1
+            self._wanted[result.frame_id] = frame
+            self._cond.notify_all()
+
+    def put(self, frame: Frame) -> bool:
+        """File a frame; True when it overwrote an unprocessed one (counted in ``dropped``)."""
+        with self._cond:
+            self._recent[frame.frame_id] = frame
+            self._recent.move_to_end(frame.frame_id)
+            while len(self._recent) > self._recent_max:
+                self._recent.popitem(last=False)
+            overwrote = False
+            if frame.frame_id in self._named:  # its result came first (no order across keys)
+                self._wanted[frame.frame_id] = frame
+            else:
+                overwrote = self._latest is not None
+                self._latest = frame
+            if overwrote:
+                self.dropped += 1
+            self._cond.notify_all()
+            return overwrote
+
+    def get(self, timeout_s: float) -> Frame | None:
+        """The oldest wanted frame if one is waiting, else the newest other frame; None after ``timeout_s``."""
+        with self._cond:
+            if not self._wanted and self._latest is None:
+                self._cond.wait(timeout_s)
+            frame: Frame | None
+            if self._wanted:
+                _frame_id, frame = self._wanted.popitem(last=False)
+            else:
+                frame, self._latest = self._latest, None
+            if frame is not None:
+                self._recent.pop(frame.frame_id, None)  # taken: never handed out again
+            return frame
 
 
 class PerceptionWorker:
@@ -25,13 +98,25 @@ class PerceptionWorker:
 
     def __init__(self, node: Node, perceiver: Perceiver, cfg: PerceptionConfig) -> None:
         self.node, self.perceiver, self.cfg = node, perceiver, cfg
-        self.box = node.subscribe_latest(K.FRAME)
+        self.box = GoalFirstMailbox()
+        node.subscribe(K.FRAME, self._on_frame)
+        node.subscribe(K.GOAL_RESULT, self._on_result)
         self.pub = node.publisher(K.OBSERVATIONS, block=True)
         self._last_gt_try = -1e9
         self.thread = threading.Thread(target=self._loop, name="perception-worker", daemon=True)
 
     def start(self) -> None:
         self.thread.start()
+
+    def _on_frame(self, frame: Frame) -> None:
+        if self.box.put(frame):
+            self.node.count(f"dropped.{K.FRAME}")  # newest wins: an unprocessed frame was overwritten
+
+    def _on_result(self, result: GoalResult) -> None:
+        promoted = self.box.promoted
+        self.box.note_result(result)
+        if self.box.promoted != promoted:
+            self.node.count(f"promoted.{K.FRAME}")  # a goal's frame taken back after another had overwritten it
 
     def _ensure_ground_truth(self) -> bool:
         sensor = self.perceiver.detector
@@ -94,7 +179,8 @@ def run(cfg: PerceptionConfig) -> None:
         worker = PerceptionWorker(node, perceiver, cfg)
         worker.start()
         log.info("perception running", extra=kv(backend=cfg.backend))
-        node.spin()
+        # After a burst (a flood, an oversized payload) the freed receive buffers go back to the OS (common/memory.py).
+        node.spin(tick=node_trimmer(node).tick)
         worker.thread.join(timeout=5.0)
 
 

@@ -12,6 +12,11 @@ largest predicted ΔH at the chosen view, the "focus"):
    after ``stall_patience`` failed views in a row the node is stubborn: its ring is widened (three radii, twice the
    views) and Obs counts zero within ``stall_exclusion_rad`` of the bearings that failed; after ``stall_give_up``
    failed views it is dropped from V_sem and S_cert (it still has to fall below the threshold to converge).
+
+Frames that answer no goal of the mission (another peer publishing on ``sim/frame``) are not its observations: the
+mission counts the frames its own goals produced against the graph's ``frames_integrated`` since the mission
+started; a surplus means the graph holds views the mission did not ask for, and the mission then does not declare
+convergence on that graph (it runs to its cap or another end) and says so in a status event.
 """
 
 from __future__ import annotations
@@ -87,6 +92,14 @@ class Mission:
         self.sweep_spacing_m = 0.0
         self._sweep_index = 0
         self.resumed = False  # True after restore(): a restarted planner took the mission over
+        # Frame accounting (see the module docstring): the graph's frame count when the mission started (None: no
+        # graph yet, taken from the first one), the frames this mission's goal results announced, and how many extra
+        # frames its own goals may legitimately have produced (a goal re-sent after a sim outage, the goal in flight
+        # when a previous planner process died).
+        self._frames_at_start: int | None = graph.frames_integrated if graph is not None else None
+        self._own_frames = 0
+        self._extra_frames_allowed = 0
+        self.foreign_frames = 0  # frames in the graph that answer no goal of this mission (the largest count seen)
         self._build_map(occupancy)
 
     # -- map ------------------------------------------------------------------------------------------------------
@@ -195,6 +208,7 @@ class Mission:
         self._sweep_index = sweep_index
         self._next_goal_id = max(self._next_goal_id, goal_id)
         self.resumed = True
+        self.allow_extra_frame()  # the goal in flight when the previous planner died may still deliver its frame
 
     # -- helpers --------------------------------------------------------------------------------------------------
     def event(self, text: str) -> None:
@@ -207,14 +221,35 @@ class Mission:
             self.done, self.converged, self.reason = True, converged, reason
             self.event(f"mission done: {reason}")
 
+    def allow_extra_frame(self) -> None:
+        """One more frame may arrive for a goal of this mission than its results announce (a re-sent goal)."""
+        self._extra_frames_allowed += 1
+
+    def _account_frames(self, graph: SceneGraph) -> None:
+        """Compare the graph's integrated frames with the frames this mission's goals produced."""
+        if self._frames_at_start is None:
+            self._frames_at_start = graph.frames_integrated - self._own_frames  # lenient: all of it is ours
+            return
+        foreign = graph.frames_integrated - self._frames_at_start - self._own_frames - self._extra_frames_allowed
+        if foreign > self.foreign_frames:
+            first = self.foreign_frames == 0
+            self.foreign_frames = foreign
+            if first:  # one status event; later growth is logged only (a flood would repeat it every step)
+                self.event(f"graph integrated {foreign} frame(s) that answer no goal of mission {self.mission_id} "
+                           "(e.g. injected on sim/frame): they are not observations of it, and convergence is not "
+                           "declared on this graph")
+            else:
+                log.info("more foreign frames in the graph", extra=kv(mission=self.mission_id, foreign=foreign))
+
     def entropy_stats(self) -> tuple[float, float]:
         H = self.nodes.entropy
         return (float(H.mean()), float(H.max())) if len(H) else (0.0, 0.0)
 
     def is_converged(self) -> bool:
-        """Paper: coverage >= 95% and every node's entropy below 0.7 (both configurable)."""
+        """Paper: coverage >= 95% and every node's entropy below 0.7 (both configurable); never on a graph that
+        integrated frames answering no goal of this mission (their views would count as if the robot made them)."""
         semantic_ok = bool(np.all(self.nodes.entropy < self.cfg.entropy_threshold))  # vacuous for an empty graph
-        return self.coverage.coverage >= self.cfg.coverage_threshold and semantic_ok
+        return self.coverage.coverage >= self.cfg.coverage_threshold and semantic_ok and self.foreign_frames == 0
 
     # -- one step -------------------------------------------------------------------------------------------------
     def next_goal(self) -> Goal | None:
@@ -283,6 +318,7 @@ class Mission:
         if result.reached and offset > 0.05:
             log.info("achieved pose differs", extra=kv(goal_id=gid, offset_m=round(offset, 3)))
         if result.frame_id >= 0:
+            self._own_frames += 1
             # Covered cells follow the pose actually achieved, not the one requested.
             self.coverage.observe(*self.pose)
 
@@ -293,6 +329,7 @@ class Mission:
             return
         self.graph = graph
         self.nodes = nodes_from_graph(graph)
+        self._account_frames(graph)
         if source != "update":
             log.info("graph taken from graph/state", extra=kv(source=source, frame_id=graph.frame_id))
         self._review_focus()

@@ -13,6 +13,7 @@ import queue
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from pathlib import Path
 
 from common import keys as K
@@ -58,27 +59,38 @@ def read_state(path: Path) -> dict[str, object] | None:
 
 
 class _Keyed:
-    """Recent messages by an integer key, with a condition to wait on (filled from zenoh callbacks)."""
+    """Recent messages by an integer key, with their arrival times and a condition to wait on (filled from zenoh
+    callbacks)."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self._cond = threading.Condition()
-        self._items: OrderedDict[int, object] = OrderedDict()
+        self._items: OrderedDict[int, tuple[float, object]] = OrderedDict()
+        self.clock = clock
+        self.stale = 0  # items refused by ``wait`` because they arrived before they could have been an answer
 
     def put(self, key: int, item: object) -> None:
         with self._cond:
-            self._items[key] = item
+            self._items[key] = (self.clock(), item)
             self._items.move_to_end(key)
             while len(self._items) > _KEEP:
                 self._items.popitem(last=False)
             self._cond.notify_all()
 
-    def wait(self, key: int, timeout_s: float, *events: threading.Event) -> object | None:
-        """Take item ``key``, waiting up to ``timeout_s``; None at the deadline or as soon as any event is set."""
+    def wait(self, key: int, timeout_s: float, *events: threading.Event,
+             not_before_s: float | None = None) -> object | None:
+        """Take item ``key``, waiting up to ``timeout_s``; None at the deadline or as soon as any event is set.
+
+        An item that arrived before ``not_before_s`` (this clock) cannot answer the request sent then: it is
+        dropped (counted in ``stale``) and the wait goes on for one that arrives later."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
                 if key in self._items:
-                    return self._items.pop(key)
+                    arrived_s, item = self._items.pop(key)
+                    if not_before_s is None or arrived_s >= not_before_s:
+                        return item
+                    self.stale += 1
+                    continue
                 left = deadline - time.monotonic()
                 if left <= 0 or any(e.is_set() for e in events):
                     return None
@@ -105,6 +117,9 @@ class BusMissionIO:
         self.sim_back = threading.Event()
         self.pipeline_back = threading.Event()  # graph or perception
         self._last_goal: Goal | None = None
+        # When the current goal was published (the results' clock): a goal result or a graph update that arrived
+        # earlier cannot answer it (a peer that pre-announced the next frame id, a stale update from an older run).
+        self._goal_sent_s: float | None = None
 
     def _event(self, text: str) -> None:
         if self.mission is not None:
@@ -113,6 +128,7 @@ class BusMissionIO:
     def publish_goal(self, goal: Goal) -> None:
         self.sim_back.clear()
         self._last_goal = goal
+        self._goal_sent_s = self.results.clock()
         self.goal_pub.put(goal)
         log.info("goal", extra=kv(goal_id=goal.goal_id, x_m=round(goal.x_m, 3), y_m=round(goal.y_m, 3),
                                   yaw_rad=round(goal.yaw_rad, 3), kind=goal.kind, reason=goal.reason,
@@ -121,8 +137,10 @@ class BusMissionIO:
     def wait_goal_result(self, goal_id: int, timeout_s: float) -> GoalResult | None:
         deadline = time.monotonic() + timeout_s
         while True:
+            stale = self.results.stale
             res = self.results.wait(goal_id, deadline - time.monotonic(), self.abort, self.node.stopping,
-                                    self.sim_back)
+                                    self.sim_back, not_before_s=self._goal_sent_s)
+            self._note_stale(self.results.stale - stale, f"goal result for goal {goal_id}", K.GOAL_RESULT)
             if res is not None or not self.sim_back.is_set() or self.should_stop():
                 return res if isinstance(res, GoalResult) else None
             # The sim died with this goal in flight (its mailbox went with it): send the goal again once the new
@@ -131,6 +149,8 @@ class BusMissionIO:
             self._wait_goal_subscriber(deadline)
             if self._last_goal is not None and self._last_goal.goal_id == goal_id:
                 self._event(f"sim came back while goal {goal_id} was pending: goal re-sent")
+                if self.mission is not None:
+                    self.mission.allow_extra_frame()  # the first send may have rendered a frame before the outage
                 self.goal_pub.put(self._last_goal)
 
     def _wait_goal_subscriber(self, deadline: float) -> None:
@@ -139,11 +159,20 @@ class BusMissionIO:
 
     def wait_graph_update(self, frame_id: int, timeout_s: float) -> SceneGraph | None:
         self.pipeline_back.clear()
-        res = self.updates.wait(frame_id, timeout_s, self.abort, self.node.stopping, self.pipeline_back)
+        stale = self.updates.stale
+        res = self.updates.wait(frame_id, timeout_s, self.abort, self.node.stopping, self.pipeline_back,
+                                not_before_s=self._goal_sent_s)
+        self._note_stale(self.updates.stale - stale, f"graph update for frame {frame_id}", K.GRAPH_UPDATE)
         if res is None and self.pipeline_back.is_set() and not self.should_stop():
             # The frame's observations died with the perception or graph process: do not wait the full timeout.
             self._event(f"graph/perception came back while frame {frame_id} was pending")
         return res if isinstance(res, SceneGraph) else None
+
+    def _note_stale(self, count: int, what: str, key: str) -> None:
+        if count > 0:
+            self.node.count(f"stale.{key}", count)
+            self._event(f"{what} arrived before goal {self._last_goal.goal_id if self._last_goal else '?'} was sent:"
+                        " it answers no goal of this mission, ignored")
 
     def query_graph_state(self) -> SceneGraph | None:
         return self.node.get(K.GRAPH_STATE, timeout_s=self.cfg.fetch_timeout_s)

@@ -19,6 +19,10 @@ from common.messages import BasePose, OccupancyMap
 
 SQRT2 = math.sqrt(2.0)
 
+#: Slack around the map's bounds within which a goal is still reported with its coordinates as "off the map"; goals
+#: farther out are reported without formatting them at full length (a hostile 1e308 would print 309 digits).
+OFF_MAP_MARGIN_M = 1.0
+
 
 @dataclass(frozen=True, kw_only=True)
 class MoveOutcome:
@@ -62,8 +66,24 @@ class Navigator:
         self.tolerance_yaw_rad = tolerance_yaw_rad
         self.rng = np.random.default_rng(seed)
 
+    @property
+    def bounds_m(self) -> tuple[float, float, float, float]:
+        """(x_min, y_min, x_max, y_max) of the map in metres."""
+        h, w = self.blocked.shape
+        x0, y0 = self.map.origin_x_m, self.map.origin_y_m
+        return x0, y0, x0 + w * self.res, y0 + h * self.res
+
+    def on_map(self, x_m: float, y_m: float, *, margin_m: float = 0.0) -> bool:
+        """Whether (x, y) is finite and within the map's bounds grown by ``margin_m``; float comparisons only, so
+        it is safe for any float (no integer conversion of a huge or infinite value)."""
+        x_min, y_min, x_max, y_max = self.bounds_m
+        return (math.isfinite(x_m) and math.isfinite(y_m) and x_min - margin_m <= x_m < x_max + margin_m
+                and y_min - margin_m <= y_m < y_max + margin_m)
+
     def cell(self, x_m: float, y_m: float) -> tuple[int, int] | None:
-        """(row, col) of a point, or None off the map."""
+        """(row, col) of a point, or None off the map (also for a non-finite or huge coordinate)."""
+        if not self.on_map(x_m, y_m):
+            return None  # checked before floor(): floor(1e308 / 0.05) = floor(inf) raises OverflowError
         col = math.floor((x_m - self.map.origin_x_m) / self.res)
         row = math.floor((y_m - self.map.origin_y_m) / self.res)
         if 0 <= row < self.blocked.shape[0] and 0 <= col < self.blocked.shape[1]:
@@ -72,6 +92,10 @@ class Navigator:
 
     def why_unreachable(self, x_m: float, y_m: float) -> str:
         """'' when a base centred at (x, y) is collision-free, else the reason."""
+        if not self.on_map(x_m, y_m, margin_m=OFF_MAP_MARGIN_M):
+            x_min, y_min, x_max, y_max = self.bounds_m
+            return (f"goal ({x_m:.3g}, {y_m:.3g}) is off the map (map spans x {x_min:.2f}..{x_max:.2f} m, "
+                    f"y {y_min:.2f}..{y_max:.2f} m)")
         c = self.cell(x_m, y_m)
         if c is None:
             return f"goal ({x_m:.2f}, {y_m:.2f}) is off the map"

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from pathlib import Path
 
 from common import keys as K
 from common.bus import Mailbox, Node
 from common.fileio import atomic_write_bytes
 from common.log import kv
+from common.memory import node_trimmer
+from common.messages import DecodeError, GoalResult
 from common.service import service_main
 from services.sim.config import SimConfig
 from services.sim.core import Simulator
@@ -61,9 +64,10 @@ class _GoalServer:
             return
         try:
             step = self.sim.handle_goal(goal)
-        except Exception:  # a render or planning failure must not end the service: count it, log it, go on
+        except Exception as exc:  # a render or planning failure must not end the service: count it, log it, go on
             self.node.count("errors.goal")
             log.exception("goal failed", extra=kv(goal_id=goal.goal_id))
+            self._publish_failure(goal.goal_id, f"sim error: {type(exc).__name__}: {exc}"[:500])
             return
         if self.state_file is not None:
             # Before anything is published: a frame id that went out is never handed out again after a restart.
@@ -80,6 +84,17 @@ class _GoalServer:
                                           frame_id=step.result.frame_id, x_m=round(p.x_m, 3), y_m=round(p.y_m, 3),
                                           yaw_rad=round(p.yaw_rad, 3),
                                           path_length_m=round(step.result.path_length_m, 3)))
+
+    def _publish_failure(self, goal_id: int, reason: str) -> None:
+        """Answer a goal whose handling raised with reached=False at the unchanged pose, so that the planner learns
+        at once instead of sitting out its goal timeout. The base did not move: nothing is persisted."""
+        result = GoalResult(goal_id=goal_id, reached=False, reason=reason, frame_id=-1, base_pose=self.sim.pose,
+                            path_length_m=0.0, stamp_s=time.time())
+        try:
+            self.result_pub.put(result)
+        except DecodeError as exc:  # e.g. a pose restored out of range: the result cannot be sent, say so
+            self.node.count("errors.goal_result")
+            log.error("goal failure could not be reported", extra=kv(goal_id=goal_id, error=exc.reason))
 
 
 def run(cfg: SimConfig) -> None:
@@ -109,7 +124,15 @@ def run(cfg: SimConfig) -> None:
             node.queryable(K.ROBOT, lambda _req: robot)
             box = node.subscribe_latest(K.GOAL)
             log.info("sim ready", extra=kv(renderer=world.renderer_name))
-            node.spin(tick=_GoalServer(node, sim, box, frame_pub, result_pub, state_file), period_s=0.001)
+            serve_goal = _GoalServer(node, sim, box, frame_pub, result_pub, state_file)
+            # After a burst (an oversized payload on a goal key) the freed receive buffers go back to the OS.
+            trimmer = node_trimmer(node)
+
+            def tick() -> None:
+                serve_goal()
+                trimmer.tick()
+
+            node.spin(tick=tick, period_s=0.001)
     finally:
         world.close()
 

@@ -158,3 +158,74 @@ def test_encode_refuses_invalid_messages() -> None:
         m.encode(bad)
     with pytest.raises(m.DecodeError, match="dtype"):
         m.encode(dataclasses.replace(SAMPLES[K.VOCABULARY], embeddings=np.zeros((3, 8), np.float64)))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Ranges checked at decode (issue 16): each rejection names the field.
+
+@pytest.mark.parametrize("value", [-5, -(2**63), 2**64 - 1])
+@pytest.mark.parametrize(("key", "name"), [(K.FRAME, "frame_id"), (K.FRAME, "goal_id"), (K.GOAL, "goal_id"),
+                                           (K.GOAL_RESULT, "goal_id"), (K.OBSERVATIONS, "frame_id")])
+def test_ids_outside_zero_to_two_to_the_63_are_rejected(key: str, name: str, value: int) -> None:
+    msg = SAMPLES[key]
+    _reject(type(msg), {**_wire(msg), name: value}, f"{name}:")
+
+
+def test_ids_at_the_ends_of_the_range_are_accepted() -> None:
+    for value in (0, 2**63 - 1):
+        frame = m.decode(m.Frame, msgpack.packb({**_wire(SAMPLES[K.FRAME]), "frame_id": value}, use_bin_type=True))
+        assert frame.frame_id == value
+    # -1 means "no frame" in a goal result and in an empty graph; -2 means nothing.
+    result = _wire(SAMPLES[K.GOAL_RESULT])
+    assert m.decode(m.GoalResult, msgpack.packb({**result, "frame_id": -1}, use_bin_type=True)).frame_id == -1
+    _reject(m.GoalResult, {**result, "frame_id": -2}, "frame_id:")
+    _reject(m.SceneGraph, {**_wire(SAMPLES[K.GRAPH_UPDATE]), "frame_id": -2}, "frame_id:")
+
+
+def test_encode_refuses_out_of_range_ids() -> None:
+    with pytest.raises(m.DecodeError, match="goal_id"):
+        m.encode(dataclasses.replace(SAMPLES[K.GOAL], goal_id=-1))
+
+
+@pytest.mark.parametrize("schema", [1.0, True, "1", None])
+def test_schema_must_be_exactly_the_int_1(schema: object) -> None:
+    wire = {**_wire(SAMPLES[K.GOAL]), "schema": schema}
+    _reject(m.Goal, wire, "schema:")
+
+
+def test_poses_are_bounded_and_goals_only_finite() -> None:
+    result = _wire(SAMPLES[K.GOAL_RESULT])
+    _reject(m.GoalResult, {**result, "base_pose": {**result["base_pose"], "x_m": 1e300}}, "base_pose.x_m:")
+    _reject(m.GoalResult, {**result, "base_pose": {**result["base_pose"], "yaw_rad": -1e9}}, "base_pose.yaw_rad:")
+    # A far goal decodes: the sim, which knows the map, answers it with reached=False (tests/reliability).
+    goal = m.decode(m.Goal, msgpack.packb({**_wire(SAMPLES[K.GOAL]), "x_m": 1e308}, use_bin_type=True))
+    assert goal.x_m == 1e308
+
+
+@pytest.mark.parametrize(("name", "value"), [("max_observations", 2**63 - 1), ("max_observations", 0),
+                                             ("max_observations", 10_001), ("seed", -1),
+                                             ("seed", 2**40), ("method", "junk"), ("mission_id", ""),
+                                             ("mission_id", "x" * 500), ("mission_id", "a\nb"),
+                                             ("command", "begin")])
+def test_start_commands_with_out_of_range_fields_are_rejected(name: str, value: object) -> None:
+    _reject(m.MissionCommand, {**_wire(SAMPLES[K.MISSION_COMMAND]), name: value}, f"{name}:")
+
+
+@pytest.mark.parametrize("name", ["method", "max_observations", "seed"])
+def test_start_command_with_a_missing_field_is_rejected(name: str) -> None:
+    wire = _wire(SAMPLES[K.MISSION_COMMAND])
+    del wire[name]
+    _reject(m.MissionCommand, wire, f"{name}: missing")
+
+
+def test_start_command_with_an_unknown_field_is_rejected() -> None:
+    _reject(m.MissionCommand, {**_wire(SAMPLES[K.MISSION_COMMAND]), "junk": 1}, "'junk': unknown field")
+
+
+def test_a_stop_command_may_omit_the_start_fields() -> None:
+    raw = msgpack.packb({"schema": 1, "type": m.MissionCommand.TYPE, "command": "stop", "mission_id": "m1"},
+                        use_bin_type=True)
+    assert m.decode(m.MissionCommand, raw).command == "stop"
+    cap = m.decode(m.MissionCommand, m.encode(dataclasses.replace(SAMPLES[K.MISSION_COMMAND],
+                                                                  max_observations=10_000)))
+    assert cap.max_observations == 10_000

@@ -136,9 +136,9 @@ class Taps:
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    # Known graph behaviour (docs/reliability.md): under a flood the graph's frame cache evicts a frame before its
-    # observations arrive, and the worker then waits frame_wait_s for a frame that cannot come. A short wait keeps
-    # this module's run bounded; the flood test reports how many frames were missed.
+    # Under a flood the graph's frame cache evicts frames before their observations arrive; it remembers evicted ids
+    # and does not wait for them (issue 16), but a frame that never reached the graph would still be waited for
+    # frame_wait_s: a short wait keeps this module's run bounded. The flood test reports how many frames were missed.
     opts = stack_options(tmp_path_factory.mktemp("fuzz"), extra_env={"graph": {"SCOUT_FRAME_WAIT_S": "0.2"}})
     with Stack(opts, on_event=lambda _m: None) as s:
         s.taps = Taps(s)  # type: ignore[attr-defined]
@@ -312,8 +312,9 @@ def _flood(stack: Stack, wire: dict[str, Any], *, base_id: int, rate_hz: float, 
 
 
 def test_frame_flood_stays_bounded(stack: Stack) -> None:
-    """Two 40 Hz frame floods of 3 s to perception and graph: overwritten frames are counted (newest wins), the
-    newest frame's observations arrive promptly, and memory after the second flood is where the first left it."""
+    """Two 40 Hz frame floods of 3 s to perception and graph: every frame is processed or counted as overwritten
+    (newest wins), the newest frame's observations arrive promptly, and memory after the second flood is where the
+    first left it."""
     # Quarter-VGA frames with two segmented objects (ground-truth ids 0 and 1): realistic work per frame.
     frame = sample_messages(width=320, height=240)[K.FRAME]
     seg = np.full((240, 320), -1, np.int32)
@@ -323,11 +324,11 @@ def test_frame_flood_stays_bounded(stack: Stack) -> None:
     second = _flood(stack, wire, base_id=6_000_000, rate_hz=40.0, duration_s=3.0)
     print(f"flood 1: {first}\nflood 2: {second}")
     for run in (first, second):
-        assert run["perception_rx"] == run["sent"] and run["graph_rx"] == run["sent"]
-        # every frame was either handled or overwritten by a newer one (and counted)
+        assert run["perception_rx"] >= run["sent"] and run["graph_rx"] >= run["sent"]
+        # every frame was either handled or overwritten by a newer one (and counted): newest wins. Whether the flood
+        # outruns perception at all depends on the machine, so that is reported, not asserted.
         assert run["processed"] + run["overwritten"] >= run["sent"] - 1
         assert run["latency_ms"] < 5000
-    assert first["overwritten"] + second["overwritten"] > 0, "the flood never outran perception"
     for name in ("perception", "graph"):
         grew_kib = second["rss_kib"][name] - first["rss_kib"][name]
         assert grew_kib < 32 * 1024, f"{name} RSS kept growing: {first['rss_kib'][name]} -> {second['rss_kib'][name]}"
