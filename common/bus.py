@@ -219,8 +219,13 @@ class Node:
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, self._on_signal)
         self._session = open_session(self.bus)
-        self._entities.append(self.session.liveliness().declare_token(K.alive_key(self.bus.robot, self.service)))
-        self._entities.append(self.session.declare_queryable(K.diag_key(self.bus.robot, self.service), self._on_diag))
+        try:
+            self._entities.append(self.session.liveliness().declare_token(K.alive_key(self.bus.robot, self.service)))
+            self._entities.append(self.session.declare_queryable(K.diag_key(self.bus.robot, self.service),
+                                                                 self._on_diag))
+        except BaseException:
+            self.close()  # __exit__ does not run when __enter__ raises: the session must not outlive this call
+            raise
         self.log.info("service up", extra=kv(robot=self.bus.robot, mode=self.bus.mode, connect=self.bus.connect,
                                               listen=self.bus.listen, namespace=self.bus.namespace))
 

@@ -261,18 +261,23 @@ def cmd_run(args: argparse.Namespace) -> int:
             summary, statuses = run_one_mission(args, scenario=args.scenario, method=args.method, seed=args.seed,
                                                 out_dir=out_dir, scenario_name=name, watch=watch,
                                                 resume_from=resume_from)
-        except InterruptedRunError as exc:
-            print(f"scout: {exc}; the mission did not finish and is marked interrupted in {out_dir / 'summary.json'}",
-                  file=sys.stderr)
-            return exc.exit_code
-        except ServiceConfigError as exc:
-            print(f"scout: {_config_error_text(exc)}", file=sys.stderr)
-            return 2
-        except MissionError as exc:
-            print(f"scout: {exc}", file=sys.stderr)
-            return 1
+        except (InterruptedRunError, ServiceConfigError, MissionError) as exc:
+            return _report_failure(exc, prefix="scout", interrupted=f"the mission did not finish and is marked "
+                                                                    f"interrupted in {out_dir / 'summary.json'}")
     print(json.dumps(summary))
     return 0 if statuses[-1].done else 1
+
+
+def _report_failure(exc: Exception, *, prefix: str, interrupted: str) -> int:
+    """Print why a run stopped; the exit code: the signal's for an interrupt, 2 for a configuration error, else 1."""
+    if isinstance(exc, InterruptedRunError):
+        print(f"{prefix}: {exc}; {interrupted}", file=sys.stderr)
+        return exc.exit_code
+    if isinstance(exc, ServiceConfigError):
+        print(f"{prefix}: {_config_error_text(exc)}", file=sys.stderr)
+        return 2
+    print(f"{prefix}: {exc}", file=sys.stderr)
+    return 1
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -311,17 +316,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
         try:
             trials = run_experiment(scenarios=scenarios, methods=methods, seeds=seeds, run_one=run_one,
                                     out_dir=out_dir)
-        except InterruptedRunError as exc:
+        except (InterruptedRunError, ServiceConfigError, MissionError) as exc:
             stale = " (results.md there is from an earlier eval)" if (out_dir / "results.md").exists() else ""
-            print(f"scout eval: {exc}; the running mission is marked interrupted and is not a trial; no results "
-                  f"written{stale}", file=sys.stderr)
-            return exc.exit_code
-        except ServiceConfigError as exc:
-            print(f"scout eval: {_config_error_text(exc)}", file=sys.stderr)
-            return 2
-        except MissionError as exc:
-            print(f"scout eval: {exc}", file=sys.stderr)
-            return 1
+            why = f"the running mission is marked interrupted and is not a trial; no results written{stale}"
+            return _report_failure(exc, prefix="scout eval", interrupted=why)
     write_results(trials, out_dir, perception=args.perception, command=command, suite=args.suite or None)
     print((out_dir / "results.md").read_text())
     if args.docs:

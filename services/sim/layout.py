@@ -19,14 +19,9 @@ import numpy as np
 from services.sim import catalog
 from services.sim.catalog import Model
 from services.sim.furniture import FURNITURE_KINDS, PART_KINDS
+from services.sim.meshes import yaw_matrix as rot_z
 from services.sim.relations import Item
 from services.sim.scenario import FLOOR, FurnitureSpec, ObjectSpec, Scenario
-
-
-def rot_z(yaw_rad: float) -> np.ndarray:
-    """Rotation about +z."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def rot_rpy(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:

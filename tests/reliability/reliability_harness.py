@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import os
 import signal
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+from common.testing import wait_until
 from scout.stack import MissionRecord, Stack, StackOptions
 from services.sim.scenario import load_scenario
 
@@ -87,3 +91,15 @@ def kill(run: Run, service: str, sig: int = signal.SIGKILL) -> int:
     assert pid is not None, f"{service} is not running"
     os.kill(pid, sig)
     return pid
+
+
+@contextmanager
+def tapped_stack(opts: StackOptions, make_taps: Callable[[Stack], Any]) -> Iterator[Stack]:
+    """A running stack with a test's taps (``stack.taps``: publishers and recorders on its bus), ready when its
+    services are alive and the taps' goal and command publishers have subscribers."""
+    with Stack(opts, on_event=lambda _m: None) as s:
+        s.taps = make_taps(s)  # type: ignore[attr-defined]
+        assert not s.wait_ready(timeout_s=60)
+        assert wait_until(lambda: s.taps.goal_pub.has_subscribers and s.taps.command_pub.has_subscribers,
+                          timeout_s=20)
+        yield s

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from reliability_harness import rss_kib, stack_options
+from reliability_harness import rss_kib, stack_options, tapped_stack
 
 from common import keys as K
 from common.messages import (
@@ -140,11 +140,7 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     # and does not wait for them (issue 16), but a frame that never reached the graph would still be waited for
     # frame_wait_s: a short wait keeps this module's run bounded. The flood test reports how many frames were missed.
     opts = stack_options(tmp_path_factory.mktemp("fuzz"), extra_env={"graph": {"SCOUT_FRAME_WAIT_S": "0.2"}})
-    with Stack(opts, on_event=lambda _m: None) as s:
-        s.taps = Taps(s)  # type: ignore[attr-defined]
-        assert not s.wait_ready(timeout_s=60)
-        assert wait_until(lambda: s.taps.goal_pub.has_subscribers and s.taps.command_pub.has_subscribers,
-                          timeout_s=20)
+    with tapped_stack(opts, Taps) as s:
         yield s
 
 

@@ -18,7 +18,7 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
-from reliability_harness import rss_kib, stack_options
+from reliability_harness import rss_kib, stack_options, tapped_stack
 
 from common import keys as K
 from common.messages import (
@@ -105,11 +105,7 @@ class Taps:
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     opts = stack_options(tmp_path_factory.mktemp("hostile"), extra_env={
         "planner": {"SCOUT_COVERAGE_THRESHOLD": "0", "SCOUT_ENTROPY_THRESHOLD": "1e9"}})
-    with Stack(opts, on_event=lambda _m: None) as s:
-        s.taps = Taps(s)  # type: ignore[attr-defined]
-        assert not s.wait_ready(timeout_s=60)
-        assert wait_until(lambda: s.taps.goal_pub.has_subscribers and s.taps.command_pub.has_subscribers,
-                          timeout_s=20)
+    with tapped_stack(opts, Taps) as s:
         yield s
 
 
