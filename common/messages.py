@@ -37,7 +37,7 @@ import numpy as np
 
 from common.geometry import PinholeIntrinsics, is_rigid
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: belief/existence fields on graph nodes, view quality, label priors
 
 #: Upper bound on one decoded array; a bigger declared size is refused before any allocation.
 MAX_ARRAY_BYTES = 64 * 1024 * 1024
@@ -61,6 +61,8 @@ MAX_MISSION_ID_LEN = 128
 ALLOWED_DTYPES = frozenset({"bool", "uint8", "uint16", "int8", "int32", "int64", "float32", "float64"})
 
 RELATIONS = ("on", "inside", "belong", "next_to")
+#: How the graph fuses label evidence (``PsggParams.belief``).
+BELIEF_MODELS = ("paper", "dirichlet")
 
 
 class DecodeError(ValueError):
@@ -520,8 +522,14 @@ class Vocabulary(Message):
     # The temperature tau of q(c) = softmax(tau cos(f_vis, e_c)) that fits this embedder (CLIP: its logit scale,
     # 100); a property of the model, like the embeddings. 0 = unknown: the graph uses its configured tau.
     logit_scale: float = 0.0
+    # Prior adjustment (Saerens et al. 2002): per-label bias b_c added to tau cos(f_vis, e_c) before the softmax, so
+    # q(c) = softmax(tau cos + b)_c; fitted on training scenes by the backend. None = no bias (all zeros).
+    label_log_prior: np.ndarray | None = array_field("float32", (None,), optional=True)
 
     def _check(self) -> None:
+        if self.label_log_prior is not None and self.label_log_prior.shape[0] != len(self.labels):
+            raise DecodeError(f"label_log_prior has {self.label_log_prior.shape[0]} values for "
+                              f"{len(self.labels)} labels")
         if self.logit_scale < 0:
             raise DecodeError(f"logit_scale must be >= 0, got {self.logit_scale}")
         if not self.labels:
@@ -548,6 +556,9 @@ class Observation:
     label: str
     confidence: float
     label_scores: np.ndarray | None = array_field("float32", (None,), optional=True)
+    # How much of the object this view shows, in [0, 1] (mask cut by the image border, mask area, depth-edge
+    # occlusion); the graph weights the view's label evidence by it. 1.0 = unknown (full weight).
+    view_quality: float = bounded(0.0, 1.0, default=1.0)
 
     def _check(self) -> None:
         x0, y0, x1, y1 = (int(v) for v in self.bbox_xyxy)
@@ -596,6 +607,12 @@ class GraphNode:
     bearings_rad: np.ndarray = array_field("float64", (None,))
     last_frame_id: int = bounded(-1, MAX_ID, default=-1)  # -1: never seen in a frame (range [-1, MAX_ID])
     n_points: int = 0
+    # Belief diagnostics (``belief: dirichlet``; with ``belief: paper`` evidence/epistemic/aleatoric are 0):
+    existence: float = bounded(0.0, 1.0, default=1.0)  # probability that the node is a real object
+    evidence: float = bounded(0.0, 1e12, default=0.0)  # Dirichlet total concentration sum_c alpha_c
+    epistemic: float = bounded(0.0, 1e3, default=0.0)  # mutual information I(c; p) (nats): what views can change
+    aleatoric: float = bounded(0.0, 1e3, default=0.0)  # expected entropy E_p[H(c | p)] (nats): what stays ambiguous
+    ambiguous: bool = False  # confidently ambiguous: entropy high, epistemic part resolved
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -623,8 +640,14 @@ class SceneGraph(Message):
     nodes: list[GraphNode]
     edges: list[GraphEdge]
     frames_integrated: int = 0
+    belief_model: str = "paper"  # "paper" (p <- p q) or "dirichlet" (novelty-weighted evidence)
+    n_hidden: int = 0  # nodes kept in the graph's state but left out here (existence below the threshold)
 
     def _check(self) -> None:
+        if self.belief_model not in BELIEF_MODELS:
+            raise DecodeError(f"belief_model: must be one of {list(BELIEF_MODELS)}, got {self.belief_model[:40]!r}")
+        if self.n_hidden < 0:
+            raise DecodeError(f"n_hidden: must be >= 0, got {self.n_hidden}")
         ids = {n.node_id for n in self.nodes}
         if len(ids) != len(self.nodes):
             raise DecodeError("duplicate node ids")
@@ -732,6 +755,9 @@ class MissionStatus(Message):
     achieved_pose: BasePose | None = None  # where the robot actually ended up for this step
     events: list[str] = field(default_factory=list)
     stamp_s: float = 0.0
+    n_ambiguous: int = 0  # nodes reported confidently ambiguous (they count as settled for convergence)
+    refused_goals: int = 0  # goals the sim refused without a frame (they do not count as observations)
+    repeated_poses: int = 0  # goals whose achieved pose repeats an earlier achieved pose (within the tolerance)
 
 
 @dataclass(frozen=True, kw_only=True)

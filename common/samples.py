@@ -29,15 +29,16 @@ def sample_messages(*, width: int = 64, height: int = 48) -> dict[str, m.Message
     node = m.GraphNode(node_id=2, label="mug", center=np.array([1.0, 2.0, 0.45]),
                        box_min=np.array([0.95, 1.95, 0.4]), box_max=np.array([1.05, 2.05, 0.5]),
                        belief=np.array([0.7, 0.2, 0.1]), entropy=0.80182, n_detections=3,
-                       bearings_rad=np.array([0.1, 1.2, -2.0]), last_frame_id=9, n_points=120)
+                       bearings_rad=np.array([0.1, 1.2, -2.0]), last_frame_id=9, n_points=120,
+                       existence=0.93, evidence=3.4, epistemic=0.21, aleatoric=0.55)
     shelf = m.GraphNode(node_id=5, label="shelf", center=np.array([1.0, 2.0, 0.4]),
                         box_min=np.array([0.3, 1.8, 0.0]), box_max=np.array([1.7, 2.2, 0.8]),
                         belief=np.array([0.05, 0.05, 0.9]), entropy=0.394, n_detections=7,
-                        bearings_rad=np.array([0.0]), last_frame_id=9, n_points=900)
+                        bearings_rad=np.array([0.0]), last_frame_id=9, n_points=900, ambiguous=True)
     obs = m.Observation(bbox_xyxy=np.array([3, 4, 13, 10], dtype=np.int32), mask=rng.random((6, 10)) > 0.3,
                         points=rng.normal(size=(20, 3)).astype(np.float32), f_vis=emb[0].copy(),
                         f_text=emb[0].copy(), label="mug", confidence=0.83,
-                        label_scores=np.array([0.8, 0.15, 0.05], dtype=np.float32))
+                        label_scores=np.array([0.8, 0.15, 0.05], dtype=np.float32), view_quality=0.8)
     return {
         K.FRAME: m.Frame(frame_id=9, goal_id=4, stamp_s=12.75, T_world_cam=T, intrinsics=intr,
                          rgb=rng.integers(0, 255, (height, width, 3), dtype=np.uint8),
@@ -60,11 +61,13 @@ def sample_messages(*, width: int = 64, height: int = 48) -> dict[str, m.Message
                                          box_max=np.array([1.05, 2.05, 0.5]), yaw_rad=0.3)],
             relations=[m.Relation(subject=1, relation="on", object=0)]),
         K.VOCABULARY: m.Vocabulary(vocabulary_id="v-sample", model_id="test-encoder", labels=labels, embeddings=emb,
-                                   logit_scale=12.5),
+                                   logit_scale=12.5,
+                                   label_log_prior=np.array([0.1, -0.2, 0.1], dtype=np.float32)),
         K.OBSERVATIONS: m.Observations(frame_id=9, stamp_s=12.9, backend="simulated", vocabulary_id="v-sample",
                                        T_world_cam=T, observations=[obs], processing_s=0.05),
         K.GRAPH_UPDATE: m.SceneGraph(version=3, frame_id=9, stamp_s=13.0, labels=labels, nodes=[node, shelf],
-                                     edges=[m.GraphEdge(source=2, target=5, relation="on")], frames_integrated=3),
+                                     edges=[m.GraphEdge(source=2, target=5, relation="on")], frames_integrated=3,
+                                     belief_model="dirichlet", n_hidden=1),
         K.GRAPH_STATE: m.SceneGraph(version=3, frame_id=9, stamp_s=13.0, labels=labels, nodes=[node],
                                     edges=[], frames_integrated=3),
         K.GRAPH_QUERY: m.GraphQueryResult(text="where is the mug?", matches=[
@@ -75,7 +78,8 @@ def sample_messages(*, width: int = 64, height: int = 48) -> dict[str, m.Message
                                           mean_entropy=0.9, max_entropy=1.6, n_nodes=2, n_edges=1, converged=False,
                                           done=False, reason="", path_length_m=3.2, goal=goal,
                                           achieved_pose=m.BasePose(x_m=1.52, y_m=0.2, yaw_rad=-1.15),
-                                          events=["goal 3 unreachable"], stamp_s=13.1),
+                                          events=["goal 3 unreachable"], stamp_s=13.1, n_ambiguous=1,
+                                          refused_goals=1, repeated_poses=0),
     }
 
 

@@ -187,8 +187,8 @@ def test_encode_refuses_out_of_range_ids() -> None:
         m.encode(dataclasses.replace(SAMPLES[K.GOAL], goal_id=-1))
 
 
-@pytest.mark.parametrize("schema", [1.0, True, "1", None])
-def test_schema_must_be_exactly_the_int_1(schema: object) -> None:
+@pytest.mark.parametrize("schema", [2.0, True, "2", None])
+def test_schema_must_be_exactly_the_int_version(schema: object) -> None:
     wire = {**_wire(SAMPLES[K.GOAL]), "schema": schema}
     _reject(m.Goal, wire, "schema:")
 
@@ -223,7 +223,7 @@ def test_start_command_with_an_unknown_field_is_rejected() -> None:
 
 
 def test_a_stop_command_may_omit_the_start_fields() -> None:
-    raw = msgpack.packb({"schema": 1, "type": m.MissionCommand.TYPE, "command": "stop", "mission_id": "m1"},
+    raw = msgpack.packb({"schema": m.SCHEMA_VERSION, "type": m.MissionCommand.TYPE, "command": "stop", "mission_id": "m1"},
                         use_bin_type=True)
     assert m.decode(m.MissionCommand, raw).command == "stop"
     cap = m.decode(m.MissionCommand, m.encode(dataclasses.replace(SAMPLES[K.MISSION_COMMAND],

@@ -27,6 +27,7 @@ from common.messages import (
     GoalResult,
     MissionCommand,
     MissionStatus,
+    SCHEMA_VERSION,
     RobotDescription,
     SceneGraph,
     encode,
@@ -237,7 +238,7 @@ def test_out_of_range_ids_and_incomplete_commands_are_rejected_naming_the_field(
         ("no-cap", lambda w: {k: v for k, v in w.items() if k != "max_observations"}),
         ("junk-field", lambda w: {**w, "junk": [1, 2, 3]}),
         ("junk-seed", lambda w: {**w, "seed": -7}),
-        ("schema-float", lambda w: {**w, "schema": 1.0}),
+        ("schema-float", lambda w: {**w, "schema": float(SCHEMA_VERSION)}),
         ("schema-bool", lambda w: {**w, "schema": True}),
     ):
         commands[f"hostile-{name}"] = mutate(_start_wire(f"hostile-{name}"))
