@@ -59,6 +59,14 @@ class BusConfig:
     drop_rate: float = 0.0
     drop_keys: list[str] = field(default_factory=list)
     drop_seed: int = 0
+    # What this node accepts, from the deployment's configuration (``payload_limits``): the camera's resolution
+    # bounds frames and observation masks, the vocabulary bounds label lists and embeddings. The defaults are the
+    # largest the services accept (the sim renders at most 4096x4096); set them to the real camera and vocabulary
+    # (SCOUT_BUS__MAX_IMAGE_WIDTH=640 ...) and a bigger declared array is refused before it is copied.
+    max_image_width: int = 4096
+    max_image_height: int = 4096
+    max_labels: int = 1024
+    max_embedding_dim: int = 4096
 
     def __post_init__(self) -> None:
         K.full_key(self.robot, "x")  # validates the robot name
@@ -74,6 +82,9 @@ class BusConfig:
             raise ValueError("open_timeout_s must be >= 0")
         if not 0.0 <= self.drop_rate < 1.0:
             raise ValueError(f"drop_rate must be in [0, 1), got {self.drop_rate}")
+        for name in ("max_image_width", "max_image_height", "max_labels", "max_embedding_dim"):
+            if not 1 <= getattr(self, name) <= 1 << 16:
+                raise ValueError(f"{name} must be within [1, 65536], got {getattr(self, name)}")
         unknown = [k for k in self.drop_keys if k not in K.KEYS]
         if unknown:
             raise ValueError(f"drop_keys {unknown} are not SCOUT keys")
@@ -146,6 +157,207 @@ def open_session(bus: BusConfig) -> zenoh.Session:
             delay_s = min(delay_s * 2, 2.0)
 
 
+# -- payload limits derived from the configuration ------------------------------------------------------------------
+#: Bytes a message may carry besides its arrays (field names, scalars, intrinsics, the pose): generous.
+MESSAGE_OVERHEAD_BYTES = 64 * 1024
+#: Longest label text a vocabulary may carry, for its byte bound (the decoder's own string cap is 64 KiB).
+MAX_LABEL_BYTES = 1024
+#: How many msgpack items the pre-decode shape scan reads at most; a frame has ~40, an observation ~30.
+MAX_SCAN_ITEMS = 200_000
+
+
+@dataclass(frozen=True)
+class PayloadLimit:
+    """What one key may carry into this node, derived from its configuration (``BusConfig.max_image_*`` etc.).
+
+    ``max_bytes``: the payload's length, checked before the payload is copied out of Zenoh. ``max_axes``: for an
+    array field (a path like ``rgb`` or ``observations[].mask``), the largest size of each axis (None: unbounded);
+    ``max_items``: for a list field, its longest length. Both are checked on the *declared* shapes and lengths by a
+    scan of the msgpack headers, before the decoder allocates anything. ``source`` names the configuration the
+    numbers come from, for the rejection reason."""
+
+    max_bytes: int
+    max_axes: dict[str, tuple[int | None, ...]] = field(default_factory=dict)
+    max_items: dict[str, int] = field(default_factory=dict)
+    source: str = ""
+
+
+def payload_limits(*, image_width: int, image_height: int, labels: int, embedding_dim: int) -> dict[str, PayloadLimit]:
+    """Per-key limits for a camera of ``image_width`` x ``image_height`` pixels and a vocabulary of ``labels``
+    labels embedded in ``embedding_dim`` dimensions. Keys without a derived limit keep ``common.keys``' bound."""
+    w, h, n_labels, dim = image_width, image_height, labels, embedding_dim
+    pixels = w * h
+    camera = f"camera {w}x{h} (bus.max_image_width/max_image_height)"
+    vocab = f"{n_labels} labels of dimension {dim} (bus.max_labels/max_embedding_dim)"
+
+    def capped(rel: str, n: int) -> int:
+        return min(K.KEYS[rel].max_bytes, n)
+
+    return {
+        K.FRAME: PayloadLimit(
+            # rgb uint8 x3, depth float32, segmentation int32
+            max_bytes=capped(K.FRAME, pixels * (3 + 4 + 4) + MESSAGE_OVERHEAD_BYTES),
+            max_axes={"rgb": (h, w, 3), "depth": (h, w), "segmentation": (h, w)},
+            source=camera,
+        ),
+        K.OBSERVATIONS: PayloadLimit(
+            max_bytes=K.KEYS[K.OBSERVATIONS].max_bytes,
+            max_axes={"observations[].mask": (h, w), "observations[].points": (pixels, 3),
+                      "observations[].f_vis": (dim,), "observations[].f_text": (dim,),
+                      "observations[].label_scores": (n_labels,)},
+            max_items={"observations": pixels},
+            source=f"{camera}; {vocab}",
+        ),
+        K.VOCABULARY: PayloadLimit(
+            max_bytes=capped(K.VOCABULARY, n_labels * (dim * 4 + 4 + MAX_LABEL_BYTES) + MESSAGE_OVERHEAD_BYTES),
+            max_axes={"embeddings": (n_labels, dim), "label_log_prior": (n_labels,)},
+            max_items={"labels": n_labels},
+            source=vocab,
+        ),
+        K.GRAPH_QUERY: PayloadLimit(
+            max_bytes=K.KEYS[K.GRAPH_QUERY].max_bytes,
+            max_axes={"embedding": (dim,)},
+            source=vocab,
+        ),
+    }
+
+
+class _Bin:
+    """A bin or long str payload the scan skipped over (only its length is known)."""
+
+    __slots__ = ("nbytes",)
+
+    def __init__(self, nbytes: int) -> None:
+        self.nbytes = nbytes
+
+
+class _ScanError(Exception):
+    pass
+
+
+# msgpack headers: numbers of a fixed width, and items whose length follows in 1, 2 or 4 bytes.
+_FIXED = {0xCA: 4, 0xCB: 8, 0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8, 0xD0: 1, 0xD1: 2, 0xD2: 4, 0xD3: 8}
+_SIZED = {0xC4: ("bin", 1), 0xC5: ("bin", 2), 0xC6: ("bin", 4), 0xD9: ("str", 1), 0xDA: ("str", 2),
+          0xDB: ("str", 4), 0xDC: ("array", 2), 0xDD: ("array", 4), 0xDE: ("map", 2), 0xDF: ("map", 4)}
+
+
+class _HeaderScan:
+    """Walks a msgpack payload reading headers and small values only: bin and long str bodies are skipped by
+    offset, so nothing of the payload's size is allocated. Finds what ``PayloadLimit`` checks (declared array
+    shapes, list lengths) at their field paths."""
+
+    def __init__(self, buf: bytes, limit: PayloadLimit) -> None:
+        self.buf = memoryview(buf)
+        self.limit = limit
+        self.items = 0
+
+    def _need(self, pos: int, n: int) -> None:
+        if pos + n > len(self.buf):
+            raise _ScanError("truncated")
+
+    def _uint(self, pos: int, n: int) -> int:
+        self._need(pos, n)
+        return int.from_bytes(self.buf[pos:pos + n], "big")
+
+    def _header(self, pos: int) -> tuple[str, int, int]:
+        """(kind, length-or-value, position after the header) for the item at ``pos``."""
+        self._need(pos, 1)
+        b = self.buf[pos]
+        pos += 1
+        if b <= 0x7F:
+            return "int", b, pos
+        if b >= 0xE0:
+            return "int", b - 0x100, pos
+        if 0x80 <= b <= 0x8F:
+            return "map", b & 0x0F, pos
+        if 0x90 <= b <= 0x9F:
+            return "array", b & 0x0F, pos
+        if 0xA0 <= b <= 0xBF:
+            return "str", b & 0x1F, pos
+        if b in (0xC0, 0xC2, 0xC3):
+            return "scalar", 0, pos
+        if b in _FIXED:
+            n = _FIXED[b]
+            value = self._uint(pos, n) if 0xCC <= b <= 0xCF else -1
+            return ("int" if 0xCC <= b <= 0xD3 else "scalar"), value, pos + n
+        if b in _SIZED:
+            kind, n = _SIZED[b]
+            return kind, self._uint(pos, n), pos + n
+        if b in (0xC7, 0xC8, 0xC9):  # ext: the decoder refuses it; skip its body here
+            n = {0xC7: 1, 0xC8: 2, 0xC9: 4}[b]
+            return "bin", self._uint(pos, n), pos + n + 1
+        if 0xD4 <= b <= 0xD8:
+            return "bin", 1 << (b - 0xD4), pos + 1
+        raise _ScanError(f"byte 0x{b:02x} is not msgpack")
+
+    def value(self, pos: int, path: str, depth: int = 0) -> tuple[Any, int]:
+        """The item at ``pos``: small values as Python objects, skipped containers and bodies as None/_Bin."""
+        self.items += 1
+        if self.items > MAX_SCAN_ITEMS or depth > 32:
+            raise _ScanError("too many or too deeply nested items")
+        kind, n, pos = self._header(pos)
+        if kind in ("int", "scalar"):
+            return n, pos
+        if kind in ("bin", "str"):
+            self._need(pos, n)
+            if kind == "str" and n <= 64:
+                return bytes(self.buf[pos:pos + n]).decode("utf-8", "replace"), pos + n
+            return _Bin(n), pos + n
+        if kind == "array":
+            self._check_items(path, n)
+            keep = path.endswith("shape") and n <= 8  # an array's declared shape: the only list the scan keeps
+            values: list[Any] = []
+            for _ in range(n):
+                item, pos = self.value(pos, f"{path}[]", depth + 1)
+                if keep:
+                    values.append(item)
+            return values if keep else None, pos
+        entries: dict[Any, Any] = {}
+        for _ in range(n):
+            key, pos = self.value(pos, path, depth + 1)
+            sub = f"{path}.{key}" if path else str(key)
+            item, pos = self.value(pos, sub, depth + 1)
+            if isinstance(key, str) and key in ("dtype", "shape", "data"):
+                entries[key] = item
+        if set(entries) == {"dtype", "shape", "data"}:
+            self._check_shape(path, entries["shape"])
+        return None, pos
+
+    def _check_items(self, path: str, n: int) -> None:
+        most = self.limit.max_items.get(path)
+        if most is not None and n > most:
+            raise _ScanError(f"{path}: declares {n} items, more than {most} for {self.limit.source}")
+
+    def _check_shape(self, path: str, shape: Any) -> None:
+        axes = self.limit.max_axes.get(path)
+        if axes is None or not isinstance(shape, list):
+            return  # not a watched array; the decoder checks its shape
+        if len(shape) != len(axes) or not all(isinstance(s, int) and s >= 0 for s in shape):
+            return  # malformed: the decoder names it
+        over = [f"axis {i}: {s} > {a}" for i, (s, a) in enumerate(zip(shape, axes, strict=True))
+                if a is not None and s > a]
+        if over:
+            raise _ScanError(f"{path}: declared shape {shape} exceeds {list(axes)} for {self.limit.source} "
+                             f"({', '.join(over)})")
+
+
+def check_declared_shapes(payload: bytes, limit: PayloadLimit) -> str | None:
+    """Why ``payload`` declares more than ``limit`` allows (None: within it, or malformed in a way the decoder
+    will name). Reads only msgpack headers and small values; never allocates the payload's arrays."""
+    scan = _HeaderScan(payload, limit)
+    try:
+        scan.value(0, "")
+    except _ScanError as exc:
+        text = str(exc)
+        return None if text == "truncated" or text.endswith("is not msgpack") else text
+    return None
+
+
+def _payload_bytes(payload: zenoh.ZBytes) -> bytes:
+    """The one copy of a received payload into Python memory (a function, so that tests can count the copies)."""
+    return payload.to_bytes()
+
+
 class Mailbox(Generic[M]):
     """A one-slot, newest-wins queue between a subscriber callback and a worker thread; counts overwritten items."""
 
@@ -205,6 +417,21 @@ class Node:
         self._started = time.monotonic()
         self.log = logging.getLogger(f"scout.{service}")
         self._drop_rng = random.Random(bus.drop_seed)
+        self.limits: dict[str, PayloadLimit] = payload_limits(
+            image_width=bus.max_image_width, image_height=bus.max_image_height, labels=bus.max_labels,
+            embedding_dim=bus.max_embedding_dim)
+
+    def limit_payloads(self, *, image_width: int | None = None, image_height: int | None = None,
+                       labels: int | None = None, embedding_dim: int | None = None) -> None:
+        """Tighten what this node accepts to what the service's own configuration says (its camera, its
+        vocabulary); an argument left out keeps the bus configuration's value. Applies to messages received from
+        now on, subscriptions declared earlier included."""
+        b = self.bus
+        self.limits = payload_limits(
+            image_width=min(image_width or b.max_image_width, b.max_image_width),
+            image_height=min(image_height or b.max_image_height, b.max_image_height),
+            labels=min(labels or b.max_labels, b.max_labels),
+            embedding_dim=min(embedding_dim or b.max_embedding_dim, b.max_embedding_dim))
 
     # -- lifecycle ------------------------------------------------------------------------------------------------
     def __enter__(self) -> Node:
@@ -283,12 +510,28 @@ class Node:
             self.log.exception("handler failed", extra=kv(where=what))
             return None
 
-    def _decode(self, key: str, msg_type: type[M], payload: bytes, max_bytes: int) -> M | None:
-        if len(payload) > max_bytes:
-            self.reject(key, f"payload of {len(payload)} bytes exceeds the {max_bytes}-byte limit")
+    def _receive(self, key: str, msg_type: type[M], payload: zenoh.ZBytes, max_bytes: int) -> M | None:
+        """Check a received payload against the key's limits and decode it; None (rejected, logged) when it fails.
+
+        Order matters for memory: the length is read from Zenoh's buffer before it is copied into Python
+        (``len`` of a ``ZBytes`` copies nothing), and the declared array shapes and list lengths are read from the
+        msgpack headers before the decoder allocates anything."""
+        limit = self.limits.get(key)
+        size = len(payload)
+        if size > max_bytes:
+            self.reject(key, f"payload of {size} bytes exceeds the {max_bytes}-byte limit")
             return None
+        if limit is not None and size > limit.max_bytes:
+            self.reject(key, f"payload of {size} bytes exceeds the {limit.max_bytes}-byte limit for {limit.source}")
+            return None
+        data = _payload_bytes(payload)
+        if limit is not None:
+            reason = check_declared_shapes(data, limit)
+            if reason is not None:
+                self.reject(key, reason)
+                return None
         try:
-            return decode(msg_type, payload)
+            return decode(msg_type, data)
         except DecodeError as exc:
             self.reject(key, exc.reason)
             return None
@@ -314,7 +557,7 @@ class Node:
             if lossy and self._drop_rng.random() < self.bus.drop_rate:
                 self.count(f"fault_dropped.{rel}")
                 return
-            msg = self._decode(rel, spec.message, sample.payload.to_bytes(), spec.max_bytes)
+            msg = self._receive(rel, spec.message, sample.payload, spec.max_bytes)
             if msg is not None:
                 self._guarded(f"sub.{rel}", callback, msg)
 
@@ -358,8 +601,8 @@ class Node:
             self.count(f"query.{rel}")
             request = None
             if spec.request is not None:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
-                request = self._decode(rel, spec.request, payload, spec.max_bytes)
+                payload = query.payload if query.payload is not None else zenoh.ZBytes(b"")
+                request = self._receive(rel, spec.request, payload, spec.max_bytes)
                 if request is None:
                     query.reply_err("bad request")
                     return
@@ -385,7 +628,7 @@ class Node:
                     err = reply.err.payload.to_string() if reply.err is not None else "?"
                     self.log.info("query got an error reply", extra=kv(key=rel, error=err))
                     continue
-                msg = self._decode(rel, spec.message, reply.ok.payload.to_bytes(), spec.max_bytes)
+                msg = self._receive(rel, spec.message, reply.ok.payload, spec.max_bytes)
                 if msg is not None:
                     return msg
             # No replier at all: a session that has just joined may not know the route yet, so retry until the

@@ -103,6 +103,12 @@ def run(cfg: SimConfig) -> None:
     occupancy = load_ros_map(cfg.map_file) if cfg.map_file else None
     world = World.from_scenario(scenario, renderer=cfg.renderer, width=cfg.width, height=cfg.height)  # type: ignore[arg-type]
     try:
+        limit = (cfg.bus.max_image_width, cfg.bus.max_image_height)
+        if world.width > limit[0] or world.height > limit[1]:
+            # Every receiver derives its frame limit from the same bus settings: it would refuse every frame.
+            raise ScenarioError(f"the camera renders {world.width}x{world.height}, larger than the bus limit "
+                                f"{limit[0]}x{limit[1]} (bus.max_image_width/max_image_height): every service "
+                                "would refuse its frames")
         if occupancy is None:
             occupancy = world.occupancy_map(cfg.map_resolution_m)
         sim = Simulator(world, occupancy, tolerance_xy_m=cfg.tolerance_xy_m, tolerance_yaw_rad=cfg.tolerance_yaw_rad,

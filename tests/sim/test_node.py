@@ -86,3 +86,14 @@ def test_bad_scene_file_exits_2_with_a_clear_message(bus: LoopbackBus, tmp_path:
         code = proc.stop()
     assert code == 2
     assert "broken.yaml: furniture: expected a non-empty list" in proc.log_text()
+
+
+def test_a_camera_larger_than_the_bus_limit_exits_2(bus: LoopbackBus) -> None:
+    proc = start_service("services.sim", env={**bus.env(), "SCOUT_SCENARIO": "simple", "SCOUT_WIDTH": "160",
+                                              "SCOUT_HEIGHT": "120", "SCOUT_BUS__MAX_IMAGE_WIDTH": "120"})
+    try:
+        assert wait_until(lambda: not proc.alive(), timeout_s=60)
+    finally:
+        code = proc.stop()
+    assert code == 2
+    assert "the camera renders 160x120, larger than the bus limit 120x4096" in proc.log_text()
