@@ -607,9 +607,11 @@ class GraphNode:
     bearings_rad: np.ndarray = array_field("float64", (None,))
     last_frame_id: int = bounded(-1, MAX_ID, default=-1)  # -1: never seen in a frame (range [-1, MAX_ID])
     n_points: int = 0
-    # Belief diagnostics (``belief: dirichlet``; with ``belief: paper`` evidence/epistemic/aleatoric are 0):
+    # Belief diagnostics (``belief: dirichlet``; with ``belief: paper`` concentration is None, the rest 0). With
+    # the Dirichlet belief, ``belief`` is P(c is the object's label) = P(c = argmax pi), pi ~ Dir(concentration).
     existence: float = bounded(0.0, 1.0, default=1.0)  # probability that the node is a real object
-    evidence: float = bounded(0.0, 1e12, default=0.0)  # Dirichlet total concentration sum_c alpha_c
+    # Dirichlet alpha_c in vocabulary order (None with the paper's belief)
+    concentration: np.ndarray | None = array_field("float64", (None,), min_value=0.0, optional=True)
     epistemic: float = bounded(0.0, 1e3, default=0.0)  # mutual information I(c; p) (nats): what views can change
     aleatoric: float = bounded(0.0, 1e3, default=0.0)  # expected entropy E_p[H(c | p)] (nats): what stays ambiguous
     ambiguous: bool = False  # confidently ambiguous: entropy high, epistemic part resolved
@@ -641,6 +643,8 @@ class SceneGraph(Message):
     edges: list[GraphEdge]
     frames_integrated: int = 0
     belief_model: str = "paper"  # "paper" (p <- p q) or "dirichlet" (novelty-weighted evidence)
+    # Dirichlet concentration one new full-quality view adds (kappa): what the planner's expected gain assumes
+    evidence_per_view: float = bounded(0.0, 1e6, default=0.0)
     n_hidden: int = 0  # nodes kept in the graph's state but left out here (existence below the threshold)
 
     def _check(self) -> None:
@@ -654,6 +658,9 @@ class SceneGraph(Message):
         for n in self.nodes:
             if len(n.belief) != len(self.labels):
                 raise DecodeError(f"node {n.node_id}: belief has {len(n.belief)} entries for {len(self.labels)} labels")
+            if n.concentration is not None and len(n.concentration) != len(self.labels):
+                raise DecodeError(f"node {n.node_id}: concentration has {len(n.concentration)} entries for "
+                                  f"{len(self.labels)} labels")
         for e in self.edges:
             if e.source not in ids or e.target not in ids:
                 raise DecodeError(f"edge {e.source}-{e.relation}-{e.target} names an unknown node")

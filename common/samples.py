@@ -30,7 +30,8 @@ def sample_messages(*, width: int = 64, height: int = 48) -> dict[str, m.Message
                        box_min=np.array([0.95, 1.95, 0.4]), box_max=np.array([1.05, 2.05, 0.5]),
                        belief=np.array([0.7, 0.2, 0.1]), entropy=0.80182, n_detections=3,
                        bearings_rad=np.array([0.1, 1.2, -2.0]), last_frame_id=9, n_points=120,
-                       existence=0.93, evidence=3.4, epistemic=0.21, aleatoric=0.55)
+                       existence=0.93, concentration=np.array([2.5, 0.6, 0.3]), epistemic=0.21,
+                       aleatoric=0.55)
     shelf = m.GraphNode(node_id=5, label="shelf", center=np.array([1.0, 2.0, 0.4]),
                         box_min=np.array([0.3, 1.8, 0.0]), box_max=np.array([1.7, 2.2, 0.8]),
                         belief=np.array([0.05, 0.05, 0.9]), entropy=0.394, n_detections=7,

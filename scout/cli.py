@@ -140,9 +140,13 @@ def _stack_options(args: argparse.Namespace, out_dir: Path, *, scene_name: str =
     from scout.stack import StackOptions
 
     scenario_path, vocabulary = _scenario(args.scenario)
+    env = config_env(args)
+    # the belief model and the sensor model's errors, by environment (they override a --config file's values)
+    env.setdefault("graph", {})["SCOUT_PSGG__BELIEF"] = getattr(args, "belief", "dirichlet")
+    env.setdefault("perception", {})["SCOUT_SENSOR_ERRORS"] = getattr(args, "sensor_errors", "correlated")
     return StackOptions(scenario_path=scenario_path, vocabulary=vocabulary, perception=args.perception,
                         seed=args.seed, robot=args.robot, namespace=args.namespace, port=args.port,
-                        connect=args.connect, out_dir=out_dir, log_level=args.log_level, extra_env=config_env(args),
+                        connect=args.connect, out_dir=out_dir, log_level=args.log_level, extra_env=env,
                         scene_name=scene_name, keep_state=bool(getattr(args, "keep_state", False)),
                         resume_from=resume_from)
 
@@ -198,6 +202,9 @@ def run_one_mission(
         scope.callback(watch.on_signal(on_signal))
         labels = {"scenario": scenario_name or scenario, "method": method, "perception": args.perception,
                   "seed": seed}
+        setting = {"belief": getattr(args, "belief", "dirichlet"),
+                   "sensor_errors": getattr(args, "sensor_errors", "correlated") if args.perception == "simulated"
+                   else "real"}
         statuses: list[MissionStatus] = []
         summary: dict[str, Any] = {}
         try:
@@ -226,7 +233,8 @@ def run_one_mission(
                 if not record.statuses:
                     raise MissionError(f"the planner never reported a mission status; see {out_dir / 'logs'}")
                 summary = write_mission_outputs(stack.node, out_dir=out_dir, record=record, method=method,
-                                                scenario=labels["scenario"], perception=args.perception, seed=seed)
+                                                scenario=labels["scenario"], perception=args.perception, seed=seed,
+                                                **setting)
                 watch.check()  # the bus queries of the outputs end early on a signal: they are not trustworthy
                 if stack.state_dir is not None:
                     runstate.export_final_graph(stack.state_dir, out_dir)
@@ -308,25 +316,68 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(f"scout eval: {shown} x {methods} x seeds {seeds}, {args.perception} perception, "
           f"cap {args.max_observations}; outputs in {out_dir}", flush=True)
 
+    settings = eval_settings(args)
+    matrix: dict[str, list[Any]] = {}
     with SignalWatch() as watch:
-        def run_one(scenario: str, method: str, seed: int, mission_dir: Path) -> tuple[dict[str, Any], list[Any]]:
-            return run_one_mission(args, scenario=by_name[scenario], method=method, seed=seed, out_dir=mission_dir,
-                                   verbose=args.verbose, scenario_name=scenario, watch=watch)
+        for name, sub in settings:
+            sub_dir = out_dir / name if len(settings) > 1 else out_dir
+            if len(settings) > 1:
+                print(f"scout eval: setting {name} ({sub.perception} perception, {sub.belief} belief); outputs in "
+                      f"{sub_dir}", flush=True)
 
-        try:
-            trials = run_experiment(scenarios=scenarios, methods=methods, seeds=seeds, run_one=run_one,
-                                    out_dir=out_dir)
-        except (InterruptedRunError, ServiceConfigError, MissionError) as exc:
-            stale = " (results.md there is from an earlier eval)" if (out_dir / "results.md").exists() else ""
-            why = f"the running mission is marked interrupted and is not a trial; no results written{stale}"
-            return _report_failure(exc, prefix="scout eval", interrupted=why)
-    write_results(trials, out_dir, perception=args.perception, command=command, suite=args.suite or None)
-    print((out_dir / "results.md").read_text())
-    if args.docs:
+            def run_one(scenario: str, method: str, seed: int, mission_dir: Path, sub: argparse.Namespace = sub
+                        ) -> tuple[dict[str, Any], list[Any]]:
+                return run_one_mission(sub, scenario=by_name[scenario], method=method, seed=seed,
+                                       out_dir=mission_dir, verbose=args.verbose, scenario_name=scenario, watch=watch)
+
+            try:
+                trials = run_experiment(scenarios=scenarios, methods=methods, seeds=seeds, run_one=run_one,
+                                        out_dir=sub_dir)
+            except (InterruptedRunError, ServiceConfigError, MissionError) as exc:
+                stale = " (results.md there is from an earlier eval)" if (sub_dir / "results.md").exists() else ""
+                why = f"the running mission is marked interrupted and is not a trial; no results written{stale}"
+                return _report_failure(exc, prefix="scout eval", interrupted=why)
+            write_results(trials, sub_dir, perception=name if len(settings) > 1 else args.perception,
+                          command=command, suite=args.suite or None)
+            matrix[name] = trials
+            if len(settings) == 1:
+                print((sub_dir / "results.md").read_text())
+    if len(settings) > 1:
+        from scout.evaluation.matrix import write_matrix
+
+        write_matrix(matrix, out_dir, command=command)
+        print((out_dir / "matrix.md").read_text())
+    elif args.docs:
         from scout.evaluation.experiment import append_to_docs
 
         append_to_docs(Path(args.docs), out_dir, perception=args.perception)
     return 0
+
+
+#: ``scout eval --settings`` names: (perception backend, the simulated sensor's errors)
+PERCEPTION_SETTINGS = {"simulated-independent": ("simulated", "independent"),
+                       "simulated-correlated": ("simulated", "correlated"),
+                       "embedded": ("embedded", "correlated"), "openvocab": ("openvocab", "correlated")}
+
+
+def eval_settings(args: argparse.Namespace) -> list[tuple[str, argparse.Namespace]]:
+    """(name, arguments) per perception setting x belief of ``--settings`` / ``--beliefs``; without --settings the
+    one setting of --perception, --sensor-errors and --belief."""
+    if not args.settings:
+        return [(args.perception, args)]
+    names = [x.strip() for x in args.settings.split(",") if x.strip()]
+    beliefs = [x.strip() for x in args.beliefs.split(",") if x.strip()]
+    bad = sorted(set(names) - set(PERCEPTION_SETTINGS)) + sorted(set(beliefs) - {"paper", "dirichlet"})
+    if bad or not names or not beliefs:
+        raise ValueError(f"--settings/--beliefs: unknown {bad}; settings are {sorted(PERCEPTION_SETTINGS)}, beliefs "
+                         "paper and dirichlet")
+    out = []
+    for name in names:
+        perception, errors = PERCEPTION_SETTINGS[name]
+        for belief in beliefs:
+            out.append((f"{name}-{belief}", argparse.Namespace(**{**vars(args), "perception": perception,
+                                                                  "sensor_errors": errors, "belief": belief})))
+    return out
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -530,6 +581,13 @@ def build_parser() -> argparse.ArgumentParser:
     def stack_args(sp: argparse.ArgumentParser, *, out_default: str) -> None:
         sp.add_argument("--perception", default="embedded", choices=["embedded", "simulated", "openvocab"],
                         help="perception backend (default %(default)s)")
+        sp.add_argument("--belief", default="dirichlet", choices=["dirichlet", "paper"],
+                        help="label belief of the graph: dirichlet (novelty-weighted evidence, existence) or paper "
+                             "(p <- p q, the paper-reproduction table) (default %(default)s)")
+        sp.add_argument("--sensor-errors", default="correlated", choices=["correlated", "independent"],
+                        help="simulated perception only: errors persistent per object and viewpoint (correlated) or "
+                             "drawn afresh every frame (independent: kinder than real perception) "
+                             "(default %(default)s)")
         sp.add_argument("--robot", default="robot0", help="robot name in every key (default %(default)s)")
         sp.add_argument("--namespace", default="", help="Zenoh namespace (isolates parallel runs)")
         sp.add_argument("--port", type=int, default=DEFAULT_PORT,
@@ -580,6 +638,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--max-observations", type=_observation_cap, default=50,
                     help="observation cap of every mission (default %(default)s)")
     ev.add_argument("--docs", default="", help="also write the table into this Markdown file (docs/results.md)")
+    ev.add_argument("--settings", default="",
+                    help="run each perception setting (simulated-independent, simulated-correlated, embedded, "
+                         "openvocab; comma-separated) x each of --beliefs into <out>/<setting>-<belief>/, and "
+                         "compare them per scene in <out>/matrix.md")
+    ev.add_argument("--beliefs", default="paper,dirichlet", help="with --settings (default %(default)s)")
     ev.add_argument("--verbose", action="store_true", help="print every mission step")
     ev.add_argument("--scenario", action=_NotForThisCommand, hint="scout eval takes --scenarios (comma-separated)")
     ev.add_argument("--seed", action=_NotForThisCommand, hint="scout eval takes --seeds (comma-separated)")

@@ -74,6 +74,10 @@ def mission_summary(
                            "max_entropy": round(last.max_entropy, 4), "path_length_m": round(last.path_length_m, 3),
                            "nodes": last.n_nodes, "edges": last.n_edges}
     out["repeated_goals"], out["max_goals_on_one_pose"] = goal_repeats(statuses)
+    out["refused_goals"] = last.refused_goals
+    out["ambiguous_nodes"] = last.n_ambiguous  # settled as confidently ambiguous (Dirichlet belief)
+    if graph is not None:
+        out["hidden_nodes"] = graph.n_hidden  # kept in the graph's state, left out of the graph (existence)
     if graph is not None and truth is not None:
         score = score_graph(graph, truth)
         d = score.as_dict()

@@ -15,8 +15,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.dirichlet import entropy_split
+from common.geometry import PinholeIntrinsics
 from common.messages import GraphEdge, GraphNode, Observation, QueryMatch, SceneGraph
+from services.graph import belief as bel
 from services.graph import edges as edge_rules
+from services.graph import existence as ex
+from services.graph.belief import FrameEvidence
 from services.graph.params import PsggParams
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -101,13 +106,17 @@ def in_frame_belief(f: np.ndarray, label_embeddings: np.ndarray, tau: float) -> 
     return np.exp(log_in_frame_belief(f, label_embeddings, tau))
 
 
-def log_in_frame_belief(f: np.ndarray, label_embeddings: np.ndarray, tau: float) -> np.ndarray:
-    """log q_i^t(c), computed stably (log-sum-exp)."""
+def log_in_frame_belief(f: np.ndarray, label_embeddings: np.ndarray, tau: float,
+                        log_prior: np.ndarray | None = None) -> np.ndarray:
+    """log q_i^t(c), computed stably (log-sum-exp); ``log_prior`` b_c (the vocabulary's prior adjustment) is added
+    to tau sim(f, e_c) before the softmax."""
     E = np.asarray(label_embeddings, np.float64)
     norms = np.linalg.norm(E, axis=1)
     norms[norms == 0] = 1.0
     sims = np.einsum("cd,d->c", E / norms[:, None], l2_normalize(f))
     z = tau * sims
+    if log_prior is not None:
+        z = z + np.asarray(log_prior, np.float64)
     return z - _logsumexp(z)
 
 
@@ -239,10 +248,11 @@ class Vocab:
     labels: list[str]
     embeddings: np.ndarray  # (|L|, D) float64
     logit_scale: float = 0.0  # the embedder's own tau, 0 = unknown
+    log_prior: np.ndarray | None = None  # (|L|,) prior adjustment b_c added to tau cos before the softmax
 
     @classmethod
     def create(cls, *, vocabulary_id: str, model_id: str, labels: list[str], embeddings: np.ndarray,
-               logit_scale: float = 0.0) -> Vocab:
+               logit_scale: float = 0.0, log_prior: np.ndarray | None = None) -> Vocab:
         """Build from raw embeddings (normalised here)."""
         E = np.array(embeddings, dtype=np.float64)
         if E.ndim != 2 or E.shape[0] != len(labels) or E.shape[1] == 0:
@@ -250,8 +260,11 @@ class Vocab:
         norms = np.linalg.norm(E, axis=1)
         if np.any(norms == 0):
             raise ValueError("a label embedding is zero")
+        b = None if log_prior is None else np.array(log_prior, dtype=np.float64).reshape(-1)
+        if b is not None and (len(b) != len(labels) or not np.all(np.isfinite(b))):
+            raise ValueError(f"label log-prior: {len(b)} finite values needed for {len(labels)} labels")
         return cls(vocabulary_id=vocabulary_id, model_id=model_id, labels=list(labels), embeddings=E / norms[:, None],
-                   logit_scale=logit_scale)
+                   logit_scale=logit_scale, log_prior=b)
 
     @property
     def dim(self) -> int:
@@ -268,8 +281,13 @@ class ObjectNode:
     f_vis: np.ndarray  # aggregated, l2-normalised
     f_text: np.ndarray
     n_detections: int
-    log_belief: np.ndarray  # log p_i^t over the vocabulary
-    views: list[tuple[int, float, float]] = field(default_factory=list)  # (frame_id, camera x, camera y) per frame
+    log_belief: np.ndarray  # log p_i^t over the vocabulary (the paper's product, or log of the Dirichlet mean)
+    # per-frame label evidence, oldest first (the view history H_i: camera positions), at most max_views_per_node;
+    # older frames are folded into ``folded_log_q`` (sum of log q) and ``folded_weighted_q`` (sum of w q)
+    evidence: list[FrameEvidence] = field(default_factory=list)
+    folded_log_q: np.ndarray | None = None
+    folded_weighted_q: np.ndarray | None = None
+    existence_log_odds: float = 0.0
     first_frame_id: int = -1
     last_frame_id: int = -1
     box_min: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -299,7 +317,26 @@ class ObjectNode:
         """View history H_i: node-centre-to-camera bearing atan2(y_cam - y_i, x_cam - x_i) for each observing
         frame (computed from the current centre, so refits do not leave stale angles)."""
         c = self.center
-        return np.array([math.atan2(y - c[1], x - c[0]) for _, x, y in self.views], dtype=np.float64)
+        return np.array([math.atan2(e.camera_y_m - c[1], e.camera_x_m - c[0]) for e in self.evidence],
+                        dtype=np.float64)
+
+    @property
+    def existence(self) -> float:
+        """P(real) from the existence log-odds."""
+        return ex.probability(self.existence_log_odds)
+
+    def weighted_q(self, n_labels: int) -> np.ndarray:
+        """Σ_f w_f q_f over every frame (kept and folded)."""
+        total = np.zeros(n_labels) if self.folded_weighted_q is None else self.folded_weighted_q.copy()
+        for e in self.evidence:
+            total += e.weight * np.exp(e.log_q)
+        return total
+
+    def alpha(self, p: PsggParams) -> np.ndarray:
+        """Dirichlet concentrations α_i (services/graph/belief.py)."""
+        n = len(self.log_belief)
+        return bel.dirichlet_alpha(n_labels=n, prior_total=p.prior_concentration,
+                                   evidence_per_view=p.evidence_per_view, weighted_q=self.weighted_q(n))
 
     def voxel_counts(self, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Sorted unique voxel keys of the support points at ``voxel_m`` and the number of points in each.
@@ -332,6 +369,16 @@ class IntegrationReport:
     updated: list[int] = field(default_factory=list)
     merged: list[tuple[int, int]] = field(default_factory=list)  # (kept, removed)
     rejected: list[tuple[int, str]] = field(default_factory=list)  # (observation index, reason)
+    missed: list[int] = field(default_factory=list)  # nodes expected in view that nothing associated with
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """What existence needs of a frame: its depth image (metres, 0 = no return), intrinsics and camera pose."""
+
+    depth: np.ndarray
+    intrinsics: PinholeIntrinsics
+    T_world_cam: np.ndarray
 
 
 def check_observation(obs: Observation, vocab: Vocab) -> str | None:
@@ -380,15 +427,24 @@ class Psgg:
         if old is None or old.labels == vocab.labels:
             return
         index = {c: i for i, c in enumerate(old.labels)}
-        for node in self.nodes.values():
-            p_old = node.belief
-            kept = [p_old[index[c]] for c in vocab.labels if c in index]
+
+        def remap(prob: np.ndarray) -> np.ndarray:
+            kept = [prob[index[c]] for c in vocab.labels if c in index]
             fill = float(np.mean(kept)) if kept and sum(kept) > 0 else 1.0
-            p_new = np.array([p_old[index[c]] if c in index else fill for c in vocab.labels], dtype=np.float64)
-            if p_new.sum() <= 0:
-                p_new = np.ones(len(vocab.labels))
-            with np.errstate(divide="ignore"):
+            out = np.array([prob[index[c]] if c in index else fill for c in vocab.labels], dtype=np.float64)
+            return out if out.sum() > 0 else np.ones(len(vocab.labels))
+
+        with np.errstate(divide="ignore"):
+            for node in self.nodes.values():
+                for e in node.evidence:
+                    q = remap(np.exp(e.log_q))
+                    e.log_q = np.log(q / q.sum())
+                # folded sums cannot be remapped label by label exactly: they restart (recent frames are kept)
+                node.folded_log_q = node.folded_weighted_q = None
+                p_new = remap(node.belief)
                 node.log_belief = np.log(p_new / p_new.sum())
+                if node.evidence:
+                    self.refresh_belief(node)
         if old.dim != vocab.dim:
             # Embeddings from another model live in another space: the aggregates restart from the next detection.
             for node in self.nodes.values():
@@ -396,10 +452,11 @@ class Psgg:
                 node.f_text = np.zeros(vocab.dim)
 
     # -- one frame ----------------------------------------------------------------------------------------------
-    def integrate(self, observations: list[Observation], *, frame_id: int, camera_xy: tuple[float, float]
-                  ) -> IntegrationReport:
+    def integrate(self, observations: list[Observation], *, frame_id: int, camera_xy: tuple[float, float],
+                  camera: CameraView | None = None) -> IntegrationReport:
         """Integrate the frame's observations D_t: associate (one-to-one), fuse, update beliefs, record the view,
-        merge duplicates and refresh the edges. ``camera_xy`` is the camera position for the view history."""
+        merge duplicates and refresh the edges. ``camera_xy`` is the camera position for the view history;
+        ``camera`` (the frame's depth image and pose) lets existence count the nodes it should have seen."""
         if self.vocab is None:
             raise RuntimeError("no vocabulary: call set_vocabulary first")
         vocab = self.vocab
@@ -432,14 +489,16 @@ class Psgg:
 
         for node_id, obs_list in frame_obs.items():
             node = self.nodes[node_id]
-            # f_i^t = mean f_vis over D_i^t; posterior = prior * q normalised
+            # f_i^t = mean f_vis over D_i^t; q_i^t from it; the belief update is the configured model's
             f_t = np.mean([np.asarray(o.f_vis, np.float64) for o in obs_list], axis=0)
-            q_log = log_in_frame_belief(f_t, vocab.embeddings, self.tau_for(vocab))
-            node.log_belief = log_bayes_update(node.log_belief, q_log)
-            node.views.append((frame_id, float(camera_xy[0]), float(camera_xy[1])))
-            if len(node.views) > self.p.max_views_per_node:
-                del node.views[: len(node.views) - self.p.max_views_per_node]
+            q_log = log_in_frame_belief(f_t, vocab.embeddings, self.tau_for(vocab), vocab.log_prior)
+            quality = float(np.mean([o.view_quality for o in obs_list]))
+            self._add_evidence(node, frame_id=frame_id, camera_xy=camera_xy, log_q=q_log, quality=quality)
             node.last_frame_id = frame_id
+            if self.dirichlet:
+                node.existence_log_odds = self._existence_step(node.existence_log_odds, hit=True)
+        if self.dirichlet and camera is not None:
+            report.missed = self._record_misses(set(frame_obs), camera)
 
         if self.p.merge_enabled:
             report.merged = self.merge_duplicates(list(frame_obs))
@@ -449,6 +508,77 @@ class Psgg:
         self.last_frame_id = frame_id
         self.integrated_frame_ids.add(frame_id)
         return report
+
+    @property
+    def dirichlet(self) -> bool:
+        """Whether the Dirichlet belief (and existence) is in use, rather than the paper's update."""
+        return self.p.belief == "dirichlet"
+
+    def _existence_step(self, log_odds: float, *, hit: bool) -> float:
+        p = self.p
+        return ex.update_log_odds(log_odds, hit=hit, hit_step=p.existence_hit, miss_step=p.existence_miss,
+                                  clamp=p.existence_clamp)
+
+    def _add_evidence(self, node: ObjectNode, *, frame_id: int, camera_xy: tuple[float, float], log_q: np.ndarray,
+                      quality: float) -> None:
+        """Append one frame's evidence, weighted by its novelty against the node's earlier views and its quality."""
+        c = node.center
+        cx, cy = float(camera_xy[0]), float(camera_xy[1])
+        past = node.evidence
+        past_b = np.array([math.atan2(e.camera_y_m - c[1], e.camera_x_m - c[0]) for e in past])
+        past_d = np.array([math.hypot(e.camera_x_m - c[0], e.camera_y_m - c[1]) for e in past])
+        nov = bel.view_novelty(bearing_rad=math.atan2(cy - c[1], cx - c[0]),
+                               distance_m=math.hypot(cx - c[0], cy - c[1]), past_bearings_rad=past_b,
+                               past_distances_m=past_d, theta_star_rad=self.p.novelty_theta_star_rad,
+                               distance_scale=self.p.novelty_distance_scale)
+        node.evidence.append(FrameEvidence(frame_id=frame_id, camera_x_m=cx, camera_y_m=cy,
+                                           weight=nov * min(1.0, max(0.0, quality)), log_q=np.asarray(log_q)))
+        self._fold_and_refresh(node)
+
+    def _fold_and_refresh(self, node: ObjectNode) -> None:
+        """Fold evidence beyond max_views_per_node into the node's sums, then recompute its belief."""
+        extra = len(node.evidence) - self.p.max_views_per_node
+        if extra > 0:
+            n = len(node.log_belief)
+            old, node.evidence = node.evidence[:extra], node.evidence[extra:]
+            node.folded_log_q = (np.zeros(n) if node.folded_log_q is None else node.folded_log_q) + np.sum(
+                [e.log_q for e in old], axis=0)
+            node.folded_weighted_q = (np.zeros(n) if node.folded_weighted_q is None else node.folded_weighted_q) + \
+                np.sum([e.weight * np.exp(e.log_q) for e in old], axis=0)
+        self.refresh_belief(node)
+
+    def refresh_belief(self, node: ObjectNode) -> None:
+        """Recompute log p_i from the node's evidence with the configured model."""
+        n = len(node.log_belief)
+        if self.dirichlet:
+            node.log_belief = np.log(bel.label_probability(node.alpha(self.p), samples=self.p.label_samples,
+                                                           seed=node.node_id))
+        else:
+            logs = [e.log_q for e in node.evidence]
+            if node.folded_log_q is not None:
+                logs.append(node.folded_log_q)
+            node.log_belief = bel.paper_log_belief(logs, n)
+
+    def _record_misses(self, seen: set[int], camera: CameraView) -> list[int]:
+        """Lower the existence of nodes the frame should have shown (``expected_visibility``) that nothing
+        associated with; returns their ids."""
+        p = self.p
+        missed = []
+        for node in self.nodes.values():
+            if node.node_id in seen:
+                continue
+            pts = node.points[:: max(1, len(node.points) // 64)]  # a strided sample is enough for a share
+            share, area = ex.expected_visibility(pts, depth=camera.depth, intrinsics=camera.intrinsics,
+                                                 T_world_cam=camera.T_world_cam, max_range_m=p.existence_max_range_m,
+                                                 occlusion_margin_m=p.existence_occlusion_margin_m)
+            if share >= p.existence_min_visible and area >= p.existence_min_area_px:
+                node.existence_log_odds = self._existence_step(node.existence_log_odds, hit=False)
+                missed.append(node.node_id)
+        return missed
+
+    def is_visible(self, node: ObjectNode) -> bool:
+        """Whether the node is published (existence at least the threshold; always with the paper's belief)."""
+        return not self.dirichlet or node.existence >= self.p.existence_threshold
 
     def association_matrix(self, observations: list[Observation], *, points: list[np.ndarray] | None = None,
                            s_sp: np.ndarray | None = None) -> np.ndarray:
@@ -629,18 +759,20 @@ class Psgg:
         return merged
 
     def merge_nodes(self, keep: ObjectNode, drop: ObjectNode) -> None:
-        """Fold ``drop`` into ``keep``: points united, embeddings count-weighted, evidence multiplied (both beliefs
-        started from the same uniform prior from disjoint detections, so p ∝ p_keep p_drop), views united."""
+        """Fold ``drop`` into ``keep``: points united, embeddings count-weighted, per-frame evidence united
+        (``belief.merge_histories``) and the belief recomputed from it, the higher existence kept."""
         keep.points, keep.voxel_m = bounded_downsample(
             np.concatenate([keep.points, drop.points]), max(keep.voxel_m, drop.voxel_m), self.p.max_points_per_node)
         keep.f_vis = count_weighted_embedding(keep.f_vis, keep.n_detections, drop.f_vis, drop.n_detections)
         keep.f_text = count_weighted_embedding(keep.f_text, keep.n_detections, drop.f_text, drop.n_detections)
         keep.n_detections += drop.n_detections
-        n_labels = len(keep.log_belief)
-        # p_keep p_drop / p^0 with p^0 uniform: the uniform factor cancels in the normalisation
-        keep.log_belief = log_bayes_update(keep.log_belief, drop.log_belief + math.log(n_labels))
-        seen = {f for f, _, _ in keep.views}
-        keep.views = sorted(keep.views + [v for v in drop.views if v[0] not in seen])[-self.p.max_views_per_node:]
+        # one history of frames: a frame both nodes hold (two hypotheses from one image) is averaged, not counted twice
+        keep.evidence = bel.merge_histories(keep.evidence, drop.evidence)
+        for name in ("folded_log_q", "folded_weighted_q"):
+            a, b = getattr(keep, name), getattr(drop, name)
+            setattr(keep, name, b if a is None else a if b is None else a + b)
+        keep.existence_log_odds = max(keep.existence_log_odds, drop.existence_log_odds)
+        self._fold_and_refresh(keep)
         keep.last_frame_id = max(keep.last_frame_id, drop.last_frame_id)
         keep.refit(self.p.overlap_voxel_m, point_voxel_m=self.p.point_voxel_m)
         del self.nodes[drop.node_id]
@@ -678,8 +810,20 @@ class Psgg:
         """The graph as a ``SceneGraph`` message (labels = vocabulary order, belief in that order)."""
         labels = list(self.vocab.labels) if self.vocab is not None else []
         nodes = []
+        shown = {n.node_id for n in self.nodes.values() if self.is_visible(n)}
         for n in sorted(self.nodes.values(), key=lambda n: n.node_id):
+            if n.node_id not in shown:
+                continue
             belief = n.belief
+            h_label = shannon_entropy(belief)
+            concentration = None
+            aleatoric = epistemic = 0.0
+            ambiguous = False
+            if self.dirichlet and labels:
+                concentration = n.alpha(self.p)
+                _, aleatoric, epistemic = entropy_split(concentration)
+                ambiguous = (epistemic < self.p.ambiguous_epistemic_nats
+                             and h_label >= self.p.certain_entropy_nats)
             nodes.append(GraphNode(
                 node_id=n.node_id,
                 label=labels[int(np.argmax(belief))] if labels else "",
@@ -687,15 +831,19 @@ class Psgg:
                 box_min=n.box_min.astype(np.float64),
                 box_max=n.box_max.astype(np.float64),
                 belief=belief,
-                entropy=shannon_entropy(belief),
+                entropy=h_label,
                 n_detections=n.n_detections,
                 bearings_rad=n.bearings_rad(),
                 last_frame_id=n.last_frame_id,
                 n_points=len(n.points),
+                existence=n.existence if self.dirichlet else 1.0,
+                concentration=concentration, epistemic=epistemic, aleatoric=aleatoric, ambiguous=ambiguous,
             ))
-        edges = [GraphEdge(source=s, target=t, relation=r) for s, t, r in self.edges]
+        edges = [GraphEdge(source=s, target=t, relation=r) for s, t, r in self.edges if s in shown and t in shown]
         return SceneGraph(version=version, frame_id=frame_id, stamp_s=stamp_s, labels=labels, nodes=nodes,
-                          edges=edges, frames_integrated=self.frames_integrated)
+                          edges=edges, frames_integrated=self.frames_integrated, belief_model=self.p.belief,
+                          evidence_per_view=self.p.evidence_per_view if self.dirichlet else 0.0,
+                          n_hidden=len(self.nodes) - len(shown))
 
     def query(self, text: str, *, top_k: int, embedding: np.ndarray | None = None) -> list[QueryMatch]:
         """Nodes that best match a free-text query, best first. Score: the belief mass on vocabulary labels named in

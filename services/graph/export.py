@@ -33,6 +33,11 @@ def scene_graph_to_node_link(msg: SceneGraph) -> dict[str, Any]:
             "n_detections": int(n.n_detections),
             "last_frame_id": int(n.last_frame_id),
             "n_points": int(n.n_points),
+            "existence": float(n.existence),
+            "uncertainty": {"concentration": None if n.concentration is None else
+                            {c: float(a) for c, a in zip(msg.labels, n.concentration, strict=True)},
+                            "epistemic_nats": float(n.epistemic),
+                            "aleatoric_nats": float(n.aleatoric), "ambiguous": bool(n.ambiguous)},
         })
     edges = [{"source": int(e.source), "target": int(e.target), "type": e.relation,
               "directed": e.relation != "next_to"} for e in msg.edges]
@@ -46,6 +51,9 @@ def scene_graph_to_node_link(msg: SceneGraph) -> dict[str, Any]:
             "stamp_s": float(msg.stamp_s),
             "frames_integrated": int(msg.frames_integrated),
             "labels": list(msg.labels),
+            "belief_model": msg.belief_model,
+            "evidence_per_view": float(msg.evidence_per_view),
+            "n_hidden": int(msg.n_hidden),
         },
         "nodes": nodes,
         "edges": edges,
@@ -61,6 +69,7 @@ def node_link_to_scene_graph(d: dict[str, Any]) -> SceneGraph:
         nodes = []
         for n in d["nodes"]:
             belief = n["belief"]
+            u = n.get("uncertainty", {})
             if set(belief) != set(labels):
                 raise ValueError(f"node {n['id']}: belief labels {sorted(belief)} differ from the graph's {labels}")
             nodes.append(GraphNode(
@@ -75,12 +84,21 @@ def node_link_to_scene_graph(d: dict[str, Any]) -> SceneGraph:
                 bearings_rad=np.array(n["view_history"]["bearings_rad"], dtype=np.float64).reshape(-1),
                 last_frame_id=int(n.get("last_frame_id", -1)),
                 n_points=int(n.get("n_points", 0)),
+                existence=float(n.get("existence", 1.0)),
+                concentration=None if u.get("concentration") is None else np.array(
+                    [u["concentration"][c] for c in labels], dtype=np.float64),
+                epistemic=float(u.get("epistemic_nats", 0.0)),
+                aleatoric=float(u.get("aleatoric_nats", 0.0)),
+                ambiguous=bool(u.get("ambiguous", False)),
             ))
         raw_edges = d["edges"] if "edges" in d else d["links"]
         edges = [GraphEdge(source=int(e["source"]), target=int(e["target"]), relation=str(e["type"]))
                  for e in raw_edges]
         return SceneGraph(version=int(meta["version"]), frame_id=int(meta["frame_id"]),
                           stamp_s=float(meta["stamp_s"]), labels=labels, nodes=nodes, edges=edges,
-                          frames_integrated=int(meta.get("frames_integrated", 0)))
+                          frames_integrated=int(meta.get("frames_integrated", 0)),
+                          belief_model=str(meta.get("belief_model", "paper")),
+                          evidence_per_view=float(meta.get("evidence_per_view", 0.0)),
+                          n_hidden=int(meta.get("n_hidden", 0)))
     except (KeyError, TypeError) as exc:
         raise ValueError(f"not a SCOUT node-link graph: missing or malformed {exc}") from exc

@@ -18,7 +18,7 @@ from common.memory import node_trimmer
 from common.messages import Frame, GoalResult, GraphQuery, GraphQueryResult, Observations, SceneGraph, Vocabulary
 from common.service import service_main
 from services.graph.config import GraphConfig
-from services.graph.core import Psgg, Vocab
+from services.graph.core import CameraView, Psgg, Vocab
 from services.graph.persist import StateFormatError, dump_state, load_state, read_state, state_path, write_atomic
 from services.graph.tsdf import TsdfMap
 
@@ -129,7 +129,7 @@ class FrameCache:
 def vocab_from_message(msg: Vocabulary) -> Vocab:
     """Core vocabulary from the perception service's message."""
     return Vocab.create(vocabulary_id=msg.vocabulary_id, model_id=msg.model_id, labels=list(msg.labels),
-                        embeddings=msg.embeddings, logit_scale=msg.logit_scale)
+                        embeddings=msg.embeddings, logit_scale=msg.logit_scale, log_prior=msg.label_log_prior)
 
 
 class GraphService:
@@ -266,8 +266,10 @@ class GraphService:
             if self.core.vocab is None or self.core.vocab.vocabulary_id != vocab.vocabulary_id:
                 self.core.set_vocabulary(vocab)
             cam = msg.T_world_cam[:3, 3]
+            camera = None if frame is None else CameraView(depth=frame.depth, intrinsics=frame.intrinsics,
+                                                           T_world_cam=frame.T_world_cam)
             report = self.core.integrate(msg.observations, frame_id=msg.frame_id,
-                                         camera_xy=(float(cam[0]), float(cam[1])))
+                                         camera_xy=(float(cam[0]), float(cam[1])), camera=camera)
             self.version += 1
             self.stamp_s = msg.stamp_s
             graph = self._snapshot(frame_id=msg.frame_id)
@@ -284,7 +286,8 @@ class GraphService:
         log.info("frame integrated", extra=kv(
             frame_id=msg.frame_id, version=graph.version, observations=len(msg.observations), nodes=len(graph.nodes),
             edges=len(graph.edges), created=len(report.created), updated=len(report.updated),
-            merged=len(report.merged), rejected=len(report.rejected), integrate_ms=round(integrate_s * 1e3, 2),
+            merged=len(report.merged), rejected=len(report.rejected), missed=len(report.missed),
+            hidden=graph.n_hidden, integrate_ms=round(integrate_s * 1e3, 2),
             tsdf_ms=round(tsdf_s * 1e3, 2)))
 
     def _snapshot(self, *, frame_id: int) -> SceneGraph:

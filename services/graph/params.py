@@ -53,6 +53,27 @@ class PsggParams:
     tau: float = 100.0  # CLIP's logit scale; used when the vocabulary carries none (or tau_from_vocabulary is off)
     tau_from_vocabulary: bool = True  # use the perception embedder's published logit_scale
 
+    # belief model (services/graph/belief.py): "paper" = p <- p q normalised (the paper-reproduction table);
+    # "dirichlet" = novelty-weighted Dirichlet evidence, with existence (services/graph/existence.py)
+    belief: str = "dirichlet"
+    prior_concentration: float = 1.0  # a_0: the symmetric prior's total concentration
+    evidence_per_view: float = 10.0  # kappa: concentration one new, full-quality view adds
+    novelty_theta_star_rad: float = math.pi / 4  # the paper's theta*: a view this far in bearing is new
+    novelty_distance_scale: float = math.log(2.0)  # ... and so is one at twice (or half) the range
+    label_samples: int = 512  # Dirichlet draws behind the published P(c is the label) (seeded by node id)
+    ambiguous_epistemic_nats: float = 0.2  # epistemic below this: more views would not change the belief
+    certain_entropy_nats: float = 0.7  # ... and the label's entropy at least this: confidently ambiguous
+
+    # existence (belief "dirichlet" only): log-odds of being real, raised by association, lowered by a miss
+    existence_hit: float = 0.85  # logit(0.7): a node seen once
+    existence_miss: float = -1.0  # seen once, then missed twice: logit^-1(0.85 - 2) = 0.24 < threshold
+    existence_clamp: float = 3.0  # |log-odds| bound: a long-seen object fades after a few misses, not hundreds
+    existence_threshold: float = 0.3  # below: not a planning target, left out of graph/update, exports, metrics
+    existence_min_visible: float = 0.5  # a miss needs this share of the node's points projected unoccluded
+    existence_min_area_px: float = 400.0  # ... over at least this image area (smaller is below detection)
+    existence_occlusion_margin_m: float = 0.05  # a surface this much in front of a point occludes it
+    existence_max_range_m: float = 4.0  # beyond it a node is not expected to be seen
+
     # edges, on axis-aligned boxes (z up); see services/graph/edges.py
     on_min_xy_overlap: float = 0.5  # area(xy_a & xy_b) / area(xy_a)
     on_max_gap_m: float = 0.03  # support points of b within this height of a's bottom
@@ -112,6 +133,20 @@ class PsggParams:
                             "merge_fragment_point_overlap"), 0.0, 1.01)
         _check_positive(self, ("merge_fragment_min_entropy",), strict=False)
         _check_range(self, ("association_threshold", "merge_min_vis_cos", "merge_min_text_cos"), -1.0, 1.0)
+        if self.belief not in ("paper", "dirichlet"):
+            raise ValueError(f"belief must be 'paper' or 'dirichlet', got {self.belief!r}")
+        _check_positive(self, ("prior_concentration", "evidence_per_view", "novelty_theta_star_rad",
+                               "novelty_distance_scale", "existence_hit", "existence_clamp",
+                               "existence_max_range_m"))
+        _check_positive(self, ("ambiguous_epistemic_nats", "existence_min_area_px",
+                               "existence_occlusion_margin_m"), strict=False)
+        _check_range(self, ("existence_min_visible",), 0.0, 1.0)
+        _check_positive(self, ("certain_entropy_nats",))
+        if self.label_samples < 16:
+            raise ValueError(f"label_samples must be >= 16, got {self.label_samples}")
+        _check_range(self, ("existence_threshold",), 1e-6, 1.0 - 1e-6)
+        if not self.existence_miss < 0:
+            raise ValueError(f"existence_miss must be < 0, got {self.existence_miss}")
         for name in ("max_points_per_node", "max_views_per_node", "on_min_support_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

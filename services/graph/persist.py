@@ -1,10 +1,12 @@
 """Graph persistence: a versioned msgpack file so that a restarted graph service resumes with every integrated frame.
 
-Format (``scout-graph`` version 1): a msgpack map ``{"header": {"format": "scout-graph", "version": 1},
-"graph": {...}}``. The graph part holds the message counter, the frame bookkeeping, the vocabulary (labels and text
-embeddings) and every node with its node-local state: support points, aggregated f_vis / f_text, detection count,
-log-belief and view history. Arrays are ``{"dtype", "shape", "data"}`` maps of raw little-endian C-order bytes (the
-bus convention); no pickle, no extension types. Edges are not stored: they are recomputed from the nodes.
+Format (``scout-graph`` version 2): a msgpack map ``{"header": {"format": "scout-graph", "version": 2},
+"graph": {...}}``. The graph part holds the message counter, the frame bookkeeping, the vocabulary (labels, text
+embeddings, label log-priors) and every node with its node-local state: support points, aggregated f_vis / f_text,
+detection count, log-belief, existence log-odds and the per-frame evidence (frame id, camera x/y, weight, log q;
+plus the folded sums of frames beyond the history bound). Version 1 (no per-frame evidence) is refused: its beliefs
+cannot be split into frames again. Arrays are ``{"dtype", "shape", "data"}`` maps of raw little-endian C-order
+bytes (the bus convention); no pickle, no extension types. Edges are not stored: they are recomputed from the nodes.
 Writes are atomic (temp file in the same folder, fsync, ``os.replace``).
 """
 
@@ -17,11 +19,12 @@ import msgpack
 import numpy as np
 
 from common.fileio import atomic_write_bytes
+from services.graph.belief import FrameEvidence
 from services.graph.core import ObjectNode, Psgg, Vocab
 from services.graph.params import PsggParams
 
 FORMAT = "scout-graph"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 STATE_FILE = "graph_state.msgpack"
 _DTYPES = {"float32", "float64", "int64"}
 
@@ -51,13 +54,22 @@ def dump_state(core: Psgg, *, version: int, stamp_s: float) -> bytes:
     if core.vocab is not None:
         v = core.vocab
         vocab = {"vocabulary_id": v.vocabulary_id, "model_id": v.model_id, "labels": list(v.labels),
-                 "embeddings": _arr(v.embeddings), "logit_scale": float(v.logit_scale)}
+                 "embeddings": _arr(v.embeddings), "logit_scale": float(v.logit_scale),
+                 "log_prior": None if v.log_prior is None else _arr(np.asarray(v.log_prior, np.float64))}
     nodes = [{
         "node_id": n.node_id, "points": _arr(n.points.astype(np.float32)), "voxel_m": float(n.voxel_m),
         "f_vis": _arr(np.asarray(n.f_vis, np.float64)), "f_text": _arr(np.asarray(n.f_text, np.float64)),
         "n_detections": n.n_detections, "log_belief": _arr(np.asarray(n.log_belief, np.float64)),
-        "views": [[f, x, y] for f, x, y in n.views], "first_frame_id": n.first_frame_id,
-        "last_frame_id": n.last_frame_id,
+        "first_frame_id": n.first_frame_id, "last_frame_id": n.last_frame_id,
+        "existence_log_odds": float(n.existence_log_odds),
+        "evidence": {
+            "frame_id": _arr(np.array([e.frame_id for e in n.evidence], np.int64)),
+            "camera_xy": _arr(np.array([[e.camera_x_m, e.camera_y_m] for e in n.evidence], np.float64).reshape(-1, 2)),
+            "weight": _arr(np.array([e.weight for e in n.evidence], np.float64)),
+            "log_q": _arr(np.array([e.log_q for e in n.evidence], np.float64).reshape(len(n.evidence), -1)),
+        },
+        "folded_log_q": None if n.folded_log_q is None else _arr(n.folded_log_q),
+        "folded_weighted_q": None if n.folded_weighted_q is None else _arr(n.folded_weighted_q),
     } for n in sorted(core.nodes.values(), key=lambda n: n.node_id)]
     doc = {
         "header": {"format": FORMAT, "version": FORMAT_VERSION},
@@ -84,7 +96,8 @@ def load_state(data: bytes, params: PsggParams, *, source: str = "graph state") 
     if header.get("version") != FORMAT_VERSION:
         raise StateFormatError(
             f"{source} has {FORMAT} format version {header.get('version')!r}, this build reads version "
-            f"{FORMAT_VERSION}: run the SCOUT release that wrote it, or move the file away to start an empty graph")
+            f"{FORMAT_VERSION}: run the SCOUT release that wrote it, or move the file away to start an empty graph "
+            "(a version-1 state has no per-frame evidence, which this build's beliefs and merges need)")
     try:
         g = doc["graph"]
         core = Psgg(params)
@@ -92,14 +105,20 @@ def load_state(data: bytes, params: PsggParams, *, source: str = "graph state") 
             v = g["vocabulary"]
             core.vocab = Vocab.create(vocabulary_id=v["vocabulary_id"], model_id=v["model_id"],
                                       labels=list(v["labels"]), embeddings=_unarr(v["embeddings"], "vocabulary"),
-                                      logit_scale=float(v.get("logit_scale", 0.0)))
+                                      logit_scale=float(v.get("logit_scale", 0.0)),
+                                      log_prior=None if v.get("log_prior") is None else _unarr(v["log_prior"],
+                                                                                             "vocabulary"))
         for rec in g["nodes"]:
             where = f"node {rec['node_id']}"
             node = ObjectNode(
                 node_id=int(rec["node_id"]), points=_unarr(rec["points"], where).astype(np.float32),
                 voxel_m=float(rec["voxel_m"]), f_vis=_unarr(rec["f_vis"], where), f_text=_unarr(rec["f_text"], where),
                 n_detections=int(rec["n_detections"]), log_belief=_unarr(rec["log_belief"], where),
-                views=[(int(f), float(x), float(y)) for f, x, y in rec["views"]],
+                evidence=_evidence(rec["evidence"], where),
+                folded_log_q=None if rec["folded_log_q"] is None else _unarr(rec["folded_log_q"], where),
+                folded_weighted_q=None if rec["folded_weighted_q"] is None else _unarr(rec["folded_weighted_q"],
+                                                                                        where),
+                existence_log_odds=float(rec["existence_log_odds"]),
                 first_frame_id=int(rec["first_frame_id"]), last_frame_id=int(rec["last_frame_id"]),
             )
             if len(node.points) == 0:
@@ -117,6 +136,17 @@ def load_state(data: bytes, params: PsggParams, *, source: str = "graph state") 
             raise
         raise StateFormatError(f"{source} is damaged ({type(exc).__name__}: {exc}); move it away to start an "
                                "empty graph") from exc
+
+
+def _evidence(rec: Any, where: str) -> list[FrameEvidence]:
+    frames = _unarr(rec["frame_id"], where)
+    xy = _unarr(rec["camera_xy"], where)
+    weight = _unarr(rec["weight"], where)
+    log_q = _unarr(rec["log_q"], where)
+    if not len(frames) == len(xy) == len(weight) == len(log_q):
+        raise StateFormatError(f"{where}: evidence arrays differ in length")
+    return [FrameEvidence(frame_id=int(f), camera_x_m=float(p[0]), camera_y_m=float(p[1]), weight=float(w),
+                          log_q=np.array(q, np.float64)) for f, p, w, q in zip(frames, xy, weight, log_q, strict=True)]
 
 
 def _refuse_ext(code: int, data: bytes) -> Any:

@@ -58,7 +58,7 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
     if cfg.backend == "simulated":
         from .simulated import SimulatedSensor
 
-        sensor = SimulatedSensor(encoder=encoder, seed=cfg.seed)
+        sensor = SimulatedSensor(encoder=encoder, seed=cfg.seed, errors=cfg.sensor_errors)
         return Perceiver(backend="simulated", labels=cfg.vocabulary, detector=sensor, segmenter=sensor,
                          embedder=sensor, params=params)
     from .embedded import ConSEEmbedder, DepthProposer, SSDDetector

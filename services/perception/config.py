@@ -90,6 +90,9 @@ class PerceptionConfig:
 
     # -- simulated backend ------------------------------------------------------------------------------------
     seed: int = 0
+    #: Sensor-model errors: correlated (persistent per object and viewpoint, like real perception; the default) |
+    #: independent (drawn afresh every frame: the paper's naive-Bayes assumption holds by construction).
+    sensor_errors: str = "correlated"
     #: How long to wait for sim/ground_truth (labels of the segmentation ids).
     ground_truth_timeout_s: float = 5.0
 
@@ -105,6 +108,8 @@ class PerceptionConfig:
     poll_s: float = 0.2
 
     def __post_init__(self) -> None:
+        if self.sensor_errors not in ("correlated", "independent"):
+            raise ValueError(f"sensor_errors must be correlated or independent, got {self.sensor_errors!r}")
         labels = [str(v).strip() for v in self.vocabulary]
         if not labels or any(not v for v in labels):
             raise ValueError("vocabulary must be a non-empty list of non-empty labels")

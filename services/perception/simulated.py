@@ -16,6 +16,21 @@ belief q(c) = softmax(tau cos(f_vis, e_c)) behaves like a real open-vocabulary d
     g_s      = S_FLOOR + (1 - S_FLOOR) s        (signal weight)
 
 As s falls the evidence is weaker against the noise (flatter q) and more often points at a text-similar label.
+
+Errors (``errors``):
+- ``independent``: every draw is seeded by (seed, frame_id, object_id): errors are independent per view, which is
+  exactly the naive-Bayes assumption of the paper's update (planner studies with it are too easy).
+- ``correlated`` (default): errors persist the way real perception's do. Each object has one persistent confuser
+  c'_o (drawn once, seeded by the object's identity); a view's draws mix a part shared by every view from the same
+  viewpoint cell (bearing sector of VIEW_CELL_RAD around the object, range octave) with weight RHO and a
+  per-frame part; the wrong share (1 - alpha) of the signal goes to c'_o with weight PERSIST and to the cell's
+  own confuser otherwise:
+      u     = RHO u_cell + (1 - RHO) u_frame,      xi = normalize(sqrt(RHO) xi_cell + sqrt(1 - RHO) xi_frame)
+      alpha = s + (1 - s) u
+      f_vis = normalize(g_s (alpha e_true + (1 - alpha)(PERSIST e_c'_o + (1 - PERSIST) e_c'_cell)) + eta xi)
+  so repeated views from one place repeat their error, and even distant views lean to the same wrong label.
+  RHO, PERSIST and ETA_0 are fitted so that per-view top-1 and the concentration of each object's errors on one
+  label match what ``embedded`` measures on the training scenes (bench/fit_sensor.py).
 The noise floor ETA_0 keeps even a perfect view (s = 1) from being the true label's embedding itself: with the
 calibrated tau (temperature scaling, bench/perception.py --calibrate) such a view gives q(true) about 0.9, not 1,
 and is wrong now and then with a small margin, as a real detector is; before this floor (ETA_0 = 0, g_s = 1) every
@@ -45,6 +60,11 @@ KAPPA = 10.0
 ETA = 3.0  # noise weight that fades with quality
 ETA_0 = 2.5  # noise floor of every view (see module docstring)
 S_FLOOR = 0.1  # signal weight at s = 0
+ERROR_MODES = ("correlated", "independent")
+VIEW_CELL_RAD = math.pi / 8  # viewpoint cells: 22.5 degree bearing sectors around the object ...
+RANGE_CELL = math.log(2.0)  # ... and range octaves
+RHO = 0.6  # share of a view's randomness that its viewpoint cell shares (bench/fit_sensor.py)
+PERSIST = 0.6  # share of the wrong signal that goes to the object's persistent confuser (bench/fit_sensor.py)
 
 
 def sensor_quality(*, visible_fraction: float, area_px: float, view_angle_rad: float, flatness: float) -> float:
@@ -84,7 +104,14 @@ def view_geometry(obj: GroundTruthObject, T_world_cam: np.ndarray) -> tuple[floa
 class SimulatedSensor:
     """Detector, segmenter and embedder of the ``simulated`` backend (one object, three roles)."""
 
-    def __init__(self, *, encoder: MiniLMEncoder, seed: int = 0) -> None:
+    def __init__(self, *, encoder: MiniLMEncoder, seed: int = 0, errors: str = "correlated",
+                 eta_0: float | None = None, rho: float = RHO, persist: float = PERSIST) -> None:
+        if errors not in ERROR_MODES:
+            raise ValueError(f"errors must be one of {list(ERROR_MODES)}, got {errors!r}")
+        self.errors = errors
+        self.eta_0 = ETA_0 if eta_0 is None else eta_0
+        self.rho = rho
+        self.persist = persist
         self.encoder = encoder
         self.model_id = encoder.model_id
         self.dim = encoder.dim
@@ -144,8 +171,13 @@ class SimulatedSensor:
                              area_px=prop.extras.get("area_px", float(prop.mask.sum()) if prop.mask is not None
                                                      else 0.0))
             prop.extras["quality"] = s
-            out[i] = self.evidence(true_label=obj.label, labels=labels, label_emb=label_emb, quality=s,
-                                   frame_id=frame.frame_id, object_id=prop.object_id)
+            if self.errors == "independent":
+                out[i] = self.evidence(true_label=obj.label, labels=labels, label_emb=label_emb, quality=s,
+                                       frame_id=frame.frame_id, object_id=prop.object_id)
+            else:
+                out[i] = self.correlated_evidence(true_label=obj.label, labels=labels, label_emb=label_emb,
+                                                  quality=s, frame_id=frame.frame_id, object_id=prop.object_id,
+                                                  cell=viewpoint_cell(obj, frame.T_world_cam))
         return out
 
     def evidence(self, *, true_label: str, labels: Sequence[str], label_emb: np.ndarray, quality: float,
@@ -165,4 +197,41 @@ class SimulatedSensor:
             e_conf = e_true
         xi = rng.standard_normal(self.dim) / math.sqrt(self.dim)
         g = S_FLOOR + (1.0 - S_FLOOR) * s
-        return l2_normalize(g * (alpha * e_true + (1.0 - alpha) * e_conf) + (ETA_0 + ETA * (1.0 - s)) * xi)
+        return l2_normalize(g * (alpha * e_true + (1.0 - alpha) * e_conf) + (self.eta_0 + ETA * (1.0 - s)) * xi)
+
+    def correlated_evidence(self, *, true_label: str, labels: Sequence[str], label_emb: np.ndarray, quality: float,
+                            frame_id: int, object_id: int, cell: tuple[int, int]) -> np.ndarray:
+        """f_vis of the correlated mode (module docstring): persistent confuser per object, draws shared within a
+        viewpoint cell, the rest per frame."""
+        seed = self.seed & 0xFFFFFFFF
+        oid = object_id & 0xFFFFFFFF
+        r_obj = np.random.default_rng([seed, 0x0B1EC7, oid])
+        r_cell = np.random.default_rng([seed, 0xCE11, oid, cell[0] & 0xFFFF, cell[1] & 0xFFFF])
+        r_frame = np.random.default_rng([seed, frame_id & 0xFFFFFFFF, oid])
+        e_true = self.encoder.encode([true_label])[0]
+        s = min(max(quality, 0.0), 1.0)
+        u = self.rho * r_cell.uniform() + (1.0 - self.rho) * r_frame.uniform()
+        alpha = s + (1.0 - s) * u
+        others = sorted((lab, j) for j, lab in enumerate(labels) if lab != true_label)
+        if others:
+            idx = [j for _, j in others]
+            logits = KAPPA * (label_emb[idx] @ e_true)
+            p = np.exp(logits - logits.max())
+            p /= p.sum()
+            e_conf = (self.persist * label_emb[idx[r_obj.choice(len(idx), p=p)]]
+                      + (1.0 - self.persist) * label_emb[idx[r_cell.choice(len(idx), p=p)]])
+        else:
+            e_conf = e_true
+        xi = (math.sqrt(self.rho) * r_cell.standard_normal(self.dim)
+              + math.sqrt(1.0 - self.rho) * r_frame.standard_normal(self.dim)) / math.sqrt(self.dim)
+        g = S_FLOOR + (1.0 - S_FLOOR) * s
+        return l2_normalize(g * (alpha * e_true + (1.0 - alpha) * e_conf) + (self.eta_0 + ETA * (1.0 - s)) * xi)
+
+
+def viewpoint_cell(obj: GroundTruthObject, T_world_cam: np.ndarray) -> tuple[int, int]:
+    """(bearing sector, range octave) of the camera around the object's centre: views in one cell share draws."""
+    centre = (np.asarray(obj.box_min) + np.asarray(obj.box_max)) / 2.0
+    d = T_world_cam[:2, 3] - centre[:2]
+    bearing = math.atan2(float(d[1]), float(d[0]))
+    rng_m = max(float(np.hypot(d[0], d[1])), 1e-3)
+    return math.floor((bearing + math.pi) / VIEW_CELL_RAD), math.floor(math.log(rng_m) / RANGE_CELL)

@@ -64,6 +64,13 @@ class PlannerConfig:
     stall_exclusion_rad: float = math.pi / 8  # around failed bearings, a stubborn node's Obs counts as zero
     unreachable_radius_m: float = 0.3  # candidates this close to a goal the sim could not reach are dropped
 
+    # -- beyond the paper: planning on the Dirichlet belief (when the graph publishes belief_model "dirichlet") ----
+    epistemic_threshold: float = 0.2  # a node below this epistemic part (nats) is settled: certain or ambiguous
+    avoid_repeated_poses: bool = True  # no candidate within the tolerance of a pose already looked from
+    repeat_tolerance_xy_m: float = 0.10  # the simulator's pose tolerance
+    repeat_tolerance_yaw_rad: float = math.radians(6.0)
+    check_sim_clearance: bool = True  # candidates pass the simulator's footprint test at the map's resolution
+
     # -- lawnmower baseline ---------------------------------------------------------------------------------------
     lawnmower_headings: int = 4  # headings per sweep position (some get fewer or more so the sweep fits the budget)
     lawnmower_spacing_m: float = 0.0  # lattice pitch, swept to exactly the budget; 0 = auto-fitted to the budget
@@ -108,5 +115,7 @@ class PlannerConfig:
             raise ValueError(f"entropy_threshold must be positive, got {self.entropy_threshold}")
         if self.lawnmower_spacing_m < 0 or self.startup_wait_s < 0 or self.unreachable_radius_m < 0:
             raise ValueError("lawnmower_spacing_m, startup_wait_s and unreachable_radius_m must be >= 0")
+        if self.epistemic_threshold < 0 or self.repeat_tolerance_xy_m < 0 or self.repeat_tolerance_yaw_rad < 0:
+            raise ValueError("epistemic_threshold, repeat_tolerance_xy_m and repeat_tolerance_yaw_rad must be >= 0")
         if self.stall_exclusion_rad < 0 or self.stall_exclusion_rad > math.pi:
             raise ValueError("stall_exclusion_rad must be in [0, pi]")

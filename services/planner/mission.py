@@ -82,6 +82,8 @@ class Mission:
         self.memory = PlannerMemory()
         self.fail_count: dict[int, int] = {}
         self.consecutive_failures = 0
+        self.refused_goals = 0  # refused by the sim without a frame: not observations (the step is given back)
+        self.repeated_poses = 0  # achieved poses that repeat an earlier one within the repeat tolerance
         self.graph = graph
         self.nodes = nodes_from_graph(graph)
         self._next_goal_id = first_goal_id
@@ -110,7 +112,7 @@ class Mission:
                                  unknown_is_free=self.cfg.unknown_is_free)
         self.coverage = CoverageModel(self.grid, max_range_m=self.robot.max_range_m,
                                       fov_x_rad=self.robot.intrinsics.fov_x_rad, n_rays=self.cfg.coverage_rays)
-        self.planner = UGTPlanner(self.cfg, self.grid, self.coverage, self.robot)
+        self.planner = UGTPlanner(self.cfg, self.grid, self.coverage, self.robot, occupancy)
         travel = self.grid.travel_field(self.pose[:2])
         if travel is None:
             self.event("map has no free space for the robot footprint")
@@ -163,6 +165,8 @@ class Mission:
             "failed_bearings": {str(k): v for k, v in mem.failed_bearings.items()},
             "stubborn": sorted(mem.stubborn), "given_up": sorted(mem.given_up),
             "unreachable_xy": [list(p) for p in mem.unreachable_xy],
+            "looked_from": [list(p) for p in mem.looked_from],
+            "refused_goals": self.refused_goals, "repeated_poses": self.repeated_poses,
             "fail_count": {str(k): v for k, v in self.fail_count.items()},
             "consecutive_failures": self.consecutive_failures, "sweep_index": self._sweep_index,
             "next_goal_id": self._next_goal_id,
@@ -192,7 +196,11 @@ class Mission:
                 stubborn={int(v) for v in state["stubborn"]},  # type: ignore[attr-defined]
                 given_up={int(v) for v in state["given_up"]},  # type: ignore[attr-defined]
                 unreachable_xy=[(float(p[0]), float(p[1])) for p in state["unreachable_xy"]],  # type: ignore[attr-defined]
+                looked_from=[(float(p[0]), float(p[1]), float(p[2]))
+                             for p in state.get("looked_from", [])],  # type: ignore[attr-defined]
             )
+            refused = int(state.get("refused_goals", 0))  # type: ignore[call-overload]
+            repeated = int(state.get("repeated_poses", 0))  # type: ignore[call-overload]
             fail_count = {int(k): int(v) for k, v in state["fail_count"].items()}  # type: ignore[attr-defined]
             consecutive = int(state["consecutive_failures"])  # type: ignore[call-overload]
             sweep_index = int(state["sweep_index"])  # type: ignore[call-overload]
@@ -205,6 +213,7 @@ class Mission:
         self.pose = pose  # type: ignore[assignment]
         self.step, self.path_length_m = step, path_length_m
         self.memory, self.fail_count, self.consecutive_failures = memory, fail_count, consecutive
+        self.refused_goals, self.repeated_poses = refused, repeated
         self._sweep_index = sweep_index
         self._next_goal_id = max(self._next_goal_id, goal_id)
         self.resumed = True
@@ -246,9 +255,14 @@ class Mission:
         return (float(H.mean()), float(H.max())) if len(H) else (0.0, 0.0)
 
     def is_converged(self) -> bool:
-        """Paper: coverage >= 95% and every node's entropy below 0.7 (both configurable); never on a graph that
-        integrated frames answering no goal of this mission (their views would count as if the robot made them)."""
-        semantic_ok = bool(np.all(self.nodes.entropy < self.cfg.entropy_threshold))  # vacuous for an empty graph
+        """Paper: coverage >= 95% and every node's entropy below 0.7 (both configurable); with the Dirichlet belief a
+        node also counts as settled when its epistemic part is below ``epistemic_threshold`` (confidently
+        ambiguous: no view would change it). Never on a graph that integrated frames answering no goal of this
+        mission (their views would count as if the robot made them)."""
+        settled = self.nodes.entropy < self.cfg.entropy_threshold
+        if self.nodes.epistemic is not None:
+            settled |= self.nodes.epistemic < self.cfg.epistemic_threshold
+        semantic_ok = bool(np.all(settled))  # vacuous for an empty graph
         return self.coverage.coverage >= self.cfg.coverage_threshold and semantic_ok and self.foreign_frames == 0
 
     # -- one step -------------------------------------------------------------------------------------------------
@@ -304,7 +318,8 @@ class Mission:
             if self.consecutive_failures >= self.cfg.max_consecutive_failures:
                 self.finish(f"{self.consecutive_failures} goals in a row without a result")
             return
-        self.consecutive_failures = 0
+        if result.reached or result.frame_id >= 0:
+            self.consecutive_failures = 0
         pending.result = result
         prev = self.pose
         self.pose = (result.base_pose.x_m, result.base_pose.y_m, result.base_pose.yaw_rad)
@@ -314,6 +329,22 @@ class Mission:
         if not result.reached:
             self.event(f"goal {gid} unreachable: {result.reason or 'no reason given'}")
             self.memory.unreachable_xy.append((pending.goal.x_m, pending.goal.y_m))
+            if result.frame_id < 0:
+                # refused without a view: not an observation, the step is given back (a run of refusals still ends
+                # the mission through max_consecutive_failures)
+                self.step -= 1
+                self.refused_goals += 1
+                self.consecutive_failures += 1
+                if self.consecutive_failures >= self.cfg.max_consecutive_failures:
+                    self.finish(f"{self.consecutive_failures} goals in a row refused or without a result")
+        if result.frame_id >= 0:
+            looked = self.memory.looked_from
+            tol_xy, tol_yaw = self.cfg.repeat_tolerance_xy_m, self.cfg.repeat_tolerance_yaw_rad
+            if any(math.hypot(self.pose[0] - x, self.pose[1] - y) <= tol_xy
+                   and abs(math.remainder(self.pose[2] - yaw, math.tau)) <= tol_yaw for x, y, yaw in looked):
+                self.repeated_poses += 1
+            looked.append(self.pose)
+            looked.append((pending.goal.x_m, pending.goal.y_m, pending.goal.yaw_rad))
         offset = math.hypot(self.pose[0] - pending.goal.x_m, self.pose[1] - pending.goal.y_m)
         if result.reached and offset > 0.05:
             log.info("achieved pose differs", extra=kv(goal_id=gid, offset_m=round(offset, 3)))
@@ -336,7 +367,8 @@ class Mission:
 
     def _review_focus(self) -> None:
         pending = self._pending
-        if (not self.cfg.adaptive or self.method != "scout" or pending is None or pending.decision is None
+        if (not self.cfg.adaptive or self.method != "scout" or self.nodes.dirichlet or pending is None
+                or pending.decision is None
                 or pending.result is None or pending.result.frame_id < 0):
             return
         dec = pending.decision
@@ -398,6 +430,8 @@ class Mission:
             n_edges=len(self.graph.edges) if self.graph is not None else 0, converged=self.converged,
             done=self.done, reason=self.reason, path_length_m=self.path_length_m, goal=self._last_goal,
             achieved_pose=self._last_achieved, events=events[-50:], stamp_s=self.clock(),
+            n_ambiguous=int(self.nodes.ambiguous.sum()) if self.nodes.ambiguous is not None else 0,
+            refused_goals=self.refused_goals, repeated_poses=self.repeated_poses,
         )
 
 

@@ -10,6 +10,14 @@ Candidates V_t = V_sem ∪ V_geo; for each v:
     S_travel(v) = A* path length from the current pose p_t (one search for all v)      (grid.PlanningGrid)
     S_final(v) = (w_cert S_cert + w_cov S_cov) / max(S_travel, travel_floor_m)
 and the best v is chosen greedily.
+
+When the graph publishes the Dirichlet belief (``SceneGraph.belief_model == "dirichlet"``, beyond the paper), the
+entropy terms become epistemic ones, so that evidence which stays ambiguous however often it is seen stops
+attracting views:
+    ΔI(v,i)  = I(α_i) - E_c[I(α_i + κ (1 - exp(-α Obs(v,i))) e_c)]     (common/dirichlet.py, BALD look-ahead)
+    S_cert(v) = Σ_i ΔI(v,i) / Σ_i I(α_i)
+with α_i the node's published ``concentration`` and κ the graph's ``evidence_per_view``; V_sem rings go
+to the top-k nodes by I(α_i).
 """
 
 from __future__ import annotations
@@ -20,7 +28,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.messages import RobotDescription, SceneGraph
+from common.dirichlet import epistemic_gain
+from common.messages import OccupancyMap, RobotDescription, SceneGraph
+from common.occupancy import base_fits, footprint_blocked
 from services.planner.config import PlannerConfig
 from services.planner.grid import CoverageModel, PlanningGrid, TravelField
 from services.planner.visibility import VisibilityModel
@@ -73,6 +83,11 @@ def entropy_reduction(H: np.ndarray, obs: np.ndarray, alpha: float) -> np.ndarra
     return np.asarray(H, dtype=float) * (1.0 - np.exp(-alpha * np.asarray(obs, dtype=float)))
 
 
+def epistemic_reduction(alpha: np.ndarray, obs: np.ndarray, alpha_sat: float, kappa: float) -> np.ndarray:
+    """ΔI(v,i) for M (view, node) pairs: the expected epistemic drop when the view adds κ (1 - exp(-α Obs))."""
+    return epistemic_gain(alpha, kappa * (1.0 - np.exp(-alpha_sat * np.asarray(obs, dtype=float))))
+
+
 def final_score(s_cert: np.ndarray, s_cov: np.ndarray, s_travel: np.ndarray, *, w_cert: float, w_cov: float,
                 travel_floor_m: float) -> np.ndarray:
     """S_final = (w_cert S_cert + w_cov S_cov) / max(S_travel, floor)."""
@@ -94,6 +109,20 @@ class NodeSet:
     box_max: np.ndarray  # (N, 3)
     entropy: np.ndarray  # (N,) H_i^t
     history: np.ndarray  # (N, K) node-to-camera bearings θ_{i,k}, NaN-padded
+    # Dirichlet belief (graph belief_model "dirichlet"): concentrations α_i, epistemic I(α_i)
+    alpha: np.ndarray | None = None  # (N, |L|)
+    epistemic: np.ndarray | None = None  # (N,)
+    ambiguous: np.ndarray | None = None  # (N,) bool, the graph's "confidently ambiguous" flag
+    kappa: float = 0.0  # evidence one full view adds
+
+    @property
+    def dirichlet(self) -> bool:
+        """Whether planning uses the epistemic terms."""
+        return self.alpha is not None
+
+    def uncertainty(self) -> np.ndarray:
+        """What S_cert reduces: I(α_i) with the Dirichlet belief, else H_i^t."""
+        return self.epistemic if self.epistemic is not None else self.entropy
 
     @property
     def n(self) -> int:
@@ -114,6 +143,15 @@ def nodes_from_graph(graph: SceneGraph | None) -> NodeSet:
         hist[i, : len(nd.bearings_rad)] = nd.bearings_rad
     box_min = np.array([nd.box_min for nd in nodes], dtype=float).reshape(n, 3)
     box_max = np.array([nd.box_max for nd in nodes], dtype=float).reshape(n, 3)
+    extra: dict[str, object] = {}
+    if (graph is not None and graph.belief_model == "dirichlet" and graph.evidence_per_view > 0
+            and all(nd.concentration is not None for nd in nodes)):
+        n_labels = len(graph.labels)
+        alpha = np.array([nd.concentration for nd in nodes], dtype=float).reshape(n, n_labels)
+        extra = {"alpha": np.maximum(alpha, 1e-12),
+                 "epistemic": np.array([max(0.0, nd.epistemic) for nd in nodes], dtype=float),
+                 "ambiguous": np.array([nd.ambiguous for nd in nodes], dtype=bool),
+                 "kappa": float(graph.evidence_per_view)}
     return NodeSet(
         ids=np.array([nd.node_id for nd in nodes], dtype=np.int64),
         centers=np.array([nd.center for nd in nodes], dtype=float).reshape(n, 3),
@@ -121,6 +159,7 @@ def nodes_from_graph(graph: SceneGraph | None) -> NodeSet:
         box_max=np.maximum(box_min, box_max),
         entropy=np.array([max(0.0, nd.entropy) for nd in nodes], dtype=float),
         history=hist,
+        **extra,  # type: ignore[arg-type]
     )
 
 
@@ -217,6 +256,8 @@ class PlannerMemory:
     stubborn: set[int] = field(default_factory=set)  # node ids: widen the ring, exclude failed bearings
     given_up: set[int] = field(default_factory=set)  # node ids: dropped from V_sem and S_cert
     unreachable_xy: list[tuple[float, float]] = field(default_factory=list)  # goals the sim could not reach
+    # where the robot already looked (achieved poses and the goals asked for): (x, y, yaw), kept by location
+    looked_from: list[tuple[float, float, float]] = field(default_factory=list)
 
 
 @dataclass
@@ -250,9 +291,12 @@ class UGTPlanner:
     """Scores V_t against the graph, the map and the coverage state, and picks the best viewpoint."""
 
     def __init__(self, cfg: PlannerConfig, grid: PlanningGrid, coverage: CoverageModel,
-                 robot: RobotDescription) -> None:
+                 robot: RobotDescription, occupancy: OccupancyMap | None = None) -> None:
         self.cfg = cfg
         self.grid = grid
+        # the simulator's own goal test at the map's resolution (the planning grid is coarser)
+        self.occupancy = occupancy if cfg.check_sim_clearance else None
+        self._blocked = None if self.occupancy is None else footprint_blocked(self.occupancy, robot.footprint_radius_m)
         self.coverage = coverage
         self.robot = robot
         self.lattice_xy = lattice_positions(grid, cfg.geo_spacing_m)
@@ -289,20 +333,32 @@ class UGTPlanner:
             bad = np.asarray(memory.unreachable_xy, dtype=float)
             d = np.linalg.norm(cands.xy[:, None, :] - bad[None, :, :], axis=2).min(axis=1)
             ok &= d > self.cfg.unreachable_radius_m
+        if self.occupancy is not None and self._blocked is not None:
+            ok &= base_fits(self.occupancy, self._blocked, cands.xy)
+        if memory.looked_from and self.cfg.avoid_repeated_poses:
+            ok &= ~self.repeats_a_pose(cands, memory.looked_from)
         cands = cands.select(ok)
         s_travel = travel.at(self.grid, cands.xy)
         reach = np.isfinite(s_travel)
         return cands.select(reach), s_travel[reach]
 
+    def repeats_a_pose(self, cands: Candidates, poses: list[tuple[float, float, float]]) -> np.ndarray:
+        """Candidates within the repeat tolerance (position and heading) of a pose the robot already looked from:
+        the same view again adds no evidence under the Dirichlet belief and no coverage."""
+        looked = np.asarray(poses, dtype=float)
+        d_xy = np.linalg.norm(cands.xy[:, None, :] - looked[None, :, :2], axis=2)
+        d_yaw = np.abs((cands.yaw[:, None] - looked[None, :, 2] + math.pi) % (2.0 * math.pi) - math.pi)
+        return np.any((d_xy <= self.cfg.repeat_tolerance_xy_m) & (d_yaw <= self.cfg.repeat_tolerance_yaw_rad), axis=1)
+
     def _planning_entropy(self, nodes: NodeSet, memory: PlannerMemory) -> np.ndarray:
-        H = nodes.entropy.copy()
+        H = nodes.uncertainty().copy()
         if memory.given_up and nodes.n:
             H[np.isin(nodes.ids, list(memory.given_up))] = 0.0
         return H
 
     def certainty(self, nodes: NodeSet, cands: Candidates, vis: np.ndarray, memory: PlannerMemory
                   ) -> tuple[np.ndarray, np.ndarray]:
-        """S_cert per candidate and the ΔH matrix (N_c, N_n)."""
+        """S_cert per candidate and the ΔH matrix (N_c, N_n) (ΔI with the Dirichlet belief)."""
         H = self._planning_entropy(nodes, memory)
         dH = np.zeros_like(vis, dtype=float)
         total_H = float(H.sum())
@@ -324,7 +380,11 @@ class UGTPlanner:
                     d = np.abs((theta_v[sel, None] - np.asarray(tried)[None, :] + math.pi) % (2 * math.pi) - math.pi)
                     nov[sel] = np.where(d.min(axis=1) < self.cfg.stall_exclusion_rad, 0.0, nov[sel])
             obs = vis[c, i] * nov  # Obs = Vis * Nov
-            dH[c, i] = entropy_reduction(H[i], obs, self.cfg.alpha)
+            if nodes.dirichlet and nodes.alpha is not None:
+                dH[c, i] = np.where(H[i] > 0, epistemic_reduction(nodes.alpha[i], obs, self.cfg.alpha, nodes.kappa),
+                                    0.0)
+            else:
+                dH[c, i] = entropy_reduction(H[i], obs, self.cfg.alpha)
         return dH.sum(axis=1) / total_H, dH
 
     def score(self, nodes: NodeSet, cands: Candidates, vis: np.ndarray, s_travel: np.ndarray,

@@ -223,7 +223,8 @@ def test_start_command_with_an_unknown_field_is_rejected() -> None:
 
 
 def test_a_stop_command_may_omit_the_start_fields() -> None:
-    raw = msgpack.packb({"schema": m.SCHEMA_VERSION, "type": m.MissionCommand.TYPE, "command": "stop", "mission_id": "m1"},
+    raw = msgpack.packb({"schema": m.SCHEMA_VERSION, "type": m.MissionCommand.TYPE, "command": "stop",
+                         "mission_id": "m1"},
                         use_bin_type=True)
     assert m.decode(m.MissionCommand, raw).command == "stop"
     cap = m.decode(m.MissionCommand, m.encode(dataclasses.replace(SAMPLES[K.MISSION_COMMAND],

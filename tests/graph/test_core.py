@@ -19,7 +19,7 @@ def vocab2() -> Vocab:
 
 
 def test_reobservation_fuses_embeddings_belief_and_views() -> None:
-    g = Psgg(PsggParams(tau=2.0, point_voxel_m=0.001), vocab2())
+    g = Psgg(PsggParams(belief="paper", tau=2.0, point_voxel_m=0.001), vocab2())
     pts = box_surface((0.2, 0.1, 0.4), (0.3, 0.2, 0.5))
     g.integrate([observation(pts, unit([1, 0]), unit([1, 0]))], frame_id=1, camera_xy=(0.25, -1.85))
     g.integrate([observation(pts, unit([0.6, 0.8]), unit([1, 0]))], frame_id=2, camera_xy=(2.25, 0.15))
@@ -41,7 +41,8 @@ def test_reobservation_fuses_embeddings_belief_and_views() -> None:
 
 
 def test_association_matrix_by_hand() -> None:
-    p = PsggParams(lambda_sp=0.5, lambda_vis=0.25, lambda_text=0.25, overlap_voxel_m=0.1, box_margin_m=0.0)
+    p = PsggParams(belief="paper", lambda_sp=0.5, lambda_vis=0.25, lambda_text=0.25, overlap_voxel_m=0.1,
+                   box_margin_m=0.0)
     g = Psgg(p, vocab2())
     node_pts = np.array([[0.05, 0.05, 0.05], [0.15, 0.05, 0.05]])
     g.integrate([observation(node_pts, unit([1, 0]), unit([1, 0]))], frame_id=1, camera_xy=(0, -1))
@@ -57,7 +58,7 @@ def test_association_matrix_by_hand() -> None:
 
 
 def test_two_identical_objects_in_one_frame_stay_two_nodes() -> None:
-    g = Psgg(PsggParams(tau=2.0), vocab2())
+    g = Psgg(PsggParams(belief="paper", tau=2.0), vocab2())
     mug_a = box_surface((0.20, 0.1, 0.4), (0.28, 0.18, 0.5))
     mug_b = box_surface((0.30, 0.1, 0.4), (0.38, 0.18, 0.5))  # 2 cm gap, same look
     frame = [observation(mug_a, unit([1, 0.1]), unit([1, 0])), observation(mug_b, unit([1, 0.1]), unit([1, 0]))]
@@ -73,7 +74,7 @@ def test_two_identical_objects_in_one_frame_stay_two_nodes() -> None:
 def test_one_frame_never_puts_two_observations_into_one_node() -> None:
     pts = box_surface((0.0, 0.0, 0.0), (0.1, 0.1, 0.1))
     for merge in (False, True):
-        g = Psgg(PsggParams(merge_enabled=merge), vocab2())
+        g = Psgg(PsggParams(belief="paper", merge_enabled=merge), vocab2())
         g.integrate([observation(pts, unit([1, 0]), unit([1, 0]))], frame_id=1, camera_xy=(0, -1))
         # two detections of the same object in frame 2: only one may join node 0 by association
         report = g.integrate([observation(pts, unit([1, 0]), unit([1, 0])),
@@ -87,7 +88,7 @@ def test_one_frame_never_puts_two_observations_into_one_node() -> None:
 
 
 def test_support_points_stay_bounded() -> None:
-    g = Psgg(PsggParams(max_points_per_node=300), vocab2())
+    g = Psgg(PsggParams(belief="paper", max_points_per_node=300), vocab2())
     pts = box_surface((0.0, 0.0, 0.0), (0.5, 0.5, 0.5))  # ~13k points
     rng = np.random.default_rng(0)
     for f in range(5):
@@ -112,12 +113,12 @@ def test_two_partial_views_of_a_shelf_end_as_one_node() -> None:
     vocab = Vocab.create(vocabulary_id="v", model_id="t", labels=labels, embeddings=np.eye(2))
     # With the defaults the association itself now succeeds (A = 0.74: S_sp is measured on the thinned shelf's own
     # 4 cm grid); a stricter threshold stands for a view that overlaps less, where only the merge can help.
-    p = PsggParams(tau=2.0, association_threshold=0.8)
+    p = PsggParams(belief="paper", tau=2.0, association_threshold=0.8)
     left = observation(shelf(0.0, 0.8), unit([1.0, 0.1]), unit([1, 0]), label="shelf")
     # the right half, seen from elsewhere with a 4 cm pose error and a different appearance
     right = observation(shelf(0.5, 1.3, dy=0.04), unit([0.85, 0.53]), unit([1, 0]), label="shelf")
 
-    no_merge = Psgg(PsggParams(tau=2.0, association_threshold=0.8, merge_enabled=False), vocab)
+    no_merge = Psgg(PsggParams(belief="paper", tau=2.0, association_threshold=0.8, merge_enabled=False), vocab)
     no_merge.integrate([left], frame_id=1, camera_xy=(0.4, -1.5))
     assert no_merge.association_matrix([right])[0, 0] < p.association_threshold  # the paper's failure
     no_merge.integrate([right], frame_id=2, camera_xy=(1.0, -1.5))
@@ -128,7 +129,7 @@ def test_two_partial_views_of_a_shelf_end_as_one_node() -> None:
     report = g.integrate([right], frame_id=2, camera_xy=(1.0, -1.5))
     assert report.created == [1] and report.merged == [(0, 1)]
     (node,) = g.nodes.values()
-    assert node.node_id == 0 and node.n_detections == 2 and len(node.views) == 2
+    assert node.node_id == 0 and node.n_detections == 2 and len(node.evidence) == 2
     np.testing.assert_allclose(node.box_min[:2], [0.0, 0.0], atol=0.02)
     np.testing.assert_allclose(node.box_max[:2], [1.3, 0.44], atol=0.02)
     # evidence of both views multiplies: p ∝ q(left) q(right)
@@ -138,7 +139,7 @@ def test_two_partial_views_of_a_shelf_end_as_one_node() -> None:
 
 
 def test_similar_neighbours_are_not_merged_as_duplicates() -> None:
-    g = Psgg(PsggParams(), vocab2())
+    g = Psgg(PsggParams(belief="paper"), vocab2())
     a = observation(box_surface((0.0, 0, 0), (0.08, 0.08, 0.1)), unit([1, 0.05]), unit([1, 0]))
     b = observation(box_surface((0.085, 0, 0), (0.165, 0.08, 0.1)), unit([1, 0.05]), unit([1, 0]))  # 5 mm apart
     g.integrate([a, b], frame_id=1, camera_xy=(0, -1))
@@ -147,7 +148,7 @@ def test_similar_neighbours_are_not_merged_as_duplicates() -> None:
 
 
 def test_bad_observations_are_rejected_not_integrated() -> None:
-    g = Psgg(PsggParams(), vocab2())
+    g = Psgg(PsggParams(belief="paper"), vocab2())
     pts = box_surface((0, 0, 0), (0.1, 0.1, 0.1))
     good = observation(pts, unit([1, 0]), unit([1, 0]))
     wrong_dim = observation(pts, unit([1, 0, 0]), unit([1, 0, 0]))
@@ -157,7 +158,7 @@ def test_bad_observations_are_rejected_not_integrated() -> None:
 
 
 def test_query_ranks_by_belief_and_embedding() -> None:
-    g = Psgg(PsggParams(tau=3.0), vocab2())
+    g = Psgg(PsggParams(belief="paper", tau=3.0), vocab2())
     mug = observation(box_surface((0, 0, 0), (0.1, 0.1, 0.1)), unit([1, 0.2]), unit([1, 0]))
     clock = observation(box_surface((1, 0, 0), (1.1, 0.1, 0.1)), unit([0.3, 1]), unit([0, 1]))
     g.integrate([mug, clock], frame_id=1, camera_xy=(0.5, -1))
@@ -173,7 +174,7 @@ def test_query_ranks_by_belief_and_embedding() -> None:
 
 
 def test_vocabulary_switch_keeps_shared_labels() -> None:
-    g = Psgg(PsggParams(tau=2.0), vocab2())
+    g = Psgg(PsggParams(belief="paper", tau=2.0), vocab2())
     g.integrate([observation(box_surface((0, 0, 0), (0.1, 0.1, 0.1)), unit([1, 0]), unit([1, 0]))],
                 frame_id=1, camera_xy=(0, -1))
     p_mug, p_clock = g.nodes[0].belief
@@ -186,7 +187,7 @@ def test_vocabulary_switch_keeps_shared_labels() -> None:
 def test_incremental_edges_equal_a_full_recompute() -> None:
     labels = [f"c{i}" for i in range(4)]
     vocab = Vocab.create(vocabulary_id="v", model_id="t", labels=labels, embeddings=np.eye(4))
-    g = Psgg(PsggParams(tau=2.0), vocab)
+    g = Psgg(PsggParams(belief="paper", tau=2.0), vocab)
     shelf_obs = observation(shelf(0.0, 2.0), unit([1, 0, 0, 0]), unit([1, 0, 0, 0]))
     objs = []
     for k in range(12):  # a row on each board, 15 cm apart; then frames that see three at a time
@@ -211,13 +212,13 @@ def test_label_disagreement_at_the_same_place_is_evidence_not_a_veto() -> None:
     as_mug = observation(pts, unit([1, 0]), unit([1, 0]), label="mug")
     as_clock = observation(pts, unit([0, 1]), unit([0, 1]), label="clock")  # a confused second view
     # A = 0.4 * 1 + 0.3 * 0 + 0.3 * 0 = 0.4 < 0.65: by A alone a second node
-    vetoed = Psgg(PsggParams(tau=2.0, association_overlap_override=1.01, merge_enabled=False), vocab2())
+    vetoed = Psgg(PsggParams(belief="paper", tau=2.0, association_overlap_override=1.01, merge_enabled=False), vocab2())
     vetoed.integrate([as_mug], frame_id=1, camera_xy=(0, -1))
     assert vetoed.association_matrix([as_clock])[0, 0] == pytest.approx(0.4)
     vetoed.integrate([as_clock], frame_id=2, camera_xy=(0, -1))
     assert len(vetoed.nodes) == 2
     # S_sp = 1 and box IoU = 1: the same space, so one node; q1 ∝ (e^2, 1), q2 ∝ (1, e^2) -> posterior (1/2, 1/2)
-    g = Psgg(PsggParams(tau=2.0), vocab2())
+    g = Psgg(PsggParams(belief="paper", tau=2.0), vocab2())
     g.integrate([as_mug], frame_id=1, camera_xy=(0, -1))
     g.integrate([as_clock], frame_id=2, camera_xy=(0, -1))
     (node,) = g.nodes.values()
@@ -227,7 +228,7 @@ def test_label_disagreement_at_the_same_place_is_evidence_not_a_veto() -> None:
 
 def test_geometry_gates_the_association() -> None:
     # embeddings weighted so that identical ones alone pass: A = 0.2 * 0 + 0.4 * 1 + 0.4 * 1 = 0.8 > 0.65
-    g = Psgg(PsggParams(lambda_sp=0.2, lambda_vis=0.4, lambda_text=0.4), vocab2())
+    g = Psgg(PsggParams(belief="paper", lambda_sp=0.2, lambda_vis=0.4, lambda_text=0.4), vocab2())
     a = observation(box_surface((0, 0, 0), (0.1, 0.1, 0.1)), unit([1, 0]), unit([1, 0]))
     b = observation(box_surface((1, 0, 0), (1.1, 0.1, 0.1)), unit([1, 0]), unit([1, 0]))  # a second mug, 0.9 m off
     g.integrate([a], frame_id=1, camera_xy=(0, -1))
@@ -239,14 +240,14 @@ def test_geometry_gates_the_association() -> None:
 def test_a_thing_on_a_board_is_not_absorbed_by_the_shelf() -> None:
     labels = ["shelf", "mug"]
     vocab = Vocab.create(vocabulary_id="v", model_id="t", labels=labels, embeddings=np.eye(2))
-    g = Psgg(PsggParams(tau=2.0), vocab)
+    g = Psgg(PsggParams(belief="paper", tau=2.0), vocab)
     g.integrate([observation(shelf(0.0, 1.3), unit([1, 0]), unit([1, 0]))], frame_id=1, camera_xy=(0.6, -1.5))
     # a flat thing (2 cm high) lying on the lower board: all its points share 2.5 cm voxels with the board
     flat = observation(box_surface((0.2, 0.1, 0.40), (0.3, 0.2, 0.42), step_m=0.01), unit([0, 1]), unit([0, 1]))
     assert g.spatial_matrix([flat])[0, 0] >= g.p.association_overlap_override  # S_sp alone says "same space" ...
     g.integrate([flat], frame_id=2, camera_xy=(0.6, -1.5))
     assert len(g.nodes) == 2  # ... but its box is a sliver of the shelf's (IoU < association_override_min_iou)
-    g2 = Psgg(PsggParams(tau=2.0, association_override_min_iou=0.0), vocab)
+    g2 = Psgg(PsggParams(belief="paper", tau=2.0, association_override_min_iou=0.0), vocab)
     g2.integrate([observation(shelf(0.0, 1.3), unit([1, 0]), unit([1, 0]))], frame_id=1, camera_xy=(0.6, -1.5))
     g2.integrate([flat], frame_id=2, camera_xy=(0.6, -1.5))
     assert len(g2.nodes) == 1  # without the box test it would be
@@ -255,7 +256,7 @@ def test_a_thing_on_a_board_is_not_absorbed_by_the_shelf() -> None:
 def test_a_coarsely_stored_node_keeps_its_spatial_overlap() -> None:
     # a 1 m x 1 m plane at 1 cm: 10201 points, thinned to <= 200 (voxel 1 cm -> 8 cm: 13 x 13 = 169 points)
     plane = box_surface((0, 0, 0), (1, 1, 0), faces=("z+",), step_m=0.01)
-    g = Psgg(PsggParams(max_points_per_node=200), vocab2())
+    g = Psgg(PsggParams(belief="paper", max_points_per_node=200), vocab2())
     g.integrate([observation(plane, unit([1, 0]), unit([1, 0]))], frame_id=1, camera_xy=(0.5, -1))
     (node,) = g.nodes.values()
     assert node.voxel_m == pytest.approx(0.08) and len(node.points) == 169 and node.key_voxel_m == pytest.approx(0.08)
@@ -274,7 +275,8 @@ def test_a_fragment_inside_the_whole_merges() -> None:
     frag = observation(corner, unit([0.6, 0.8]), unit([1, 0]), label="shelf")
     # association refused (a stricter threshold stands for a view whose A falls short)
     for min_point_overlap, n_nodes in ((1.0, 2), (0.3, 1)):  # 1.0: the containment route off
-        g = Psgg(PsggParams(tau=2.0, association_threshold=0.8, merge_min_point_overlap=min_point_overlap), vocab)
+        g = Psgg(PsggParams(belief="paper", tau=2.0, association_threshold=0.8,
+                            merge_min_point_overlap=min_point_overlap), vocab)
         g.integrate([whole], frame_id=1, camera_xy=(0.6, -1.5))
         report = g.integrate([frag], frame_id=2, camera_xy=(1.8, 0.2))
         assert report.created == [1]
@@ -290,7 +292,7 @@ def test_two_label_hypotheses_of_one_object_in_one_frame_merge() -> None:
     dets = [observation(pts, unit([1, 0.2]), unit([1, 0]), label="mug"),
             observation(pts + 0.002, unit([0.2, 1]), unit([0, 1]), label="clock")]  # one object, two detections
     for strong, n_nodes in ((1.01, 2), (0.6, 1)):
-        g = Psgg(PsggParams(tau=2.0, merge_strong_point_overlap=strong), vocab2())
+        g = Psgg(PsggParams(belief="paper", tau=2.0, merge_strong_point_overlap=strong), vocab2())
         g.integrate(dets, frame_id=1, camera_xy=(0, -1))
         assert len(g.nodes) == n_nodes
     (node,) = g.nodes.values()
@@ -308,13 +310,14 @@ def test_an_uncertain_fragment_on_a_node_merges_a_confident_one_does_not() -> No
     poor = observation(back, unit([0.05, 0.0, 0.1]) + unit([1, 1, 1]), unit([0, 0, 1]), label="clock")
     good = observation(back, unit([0, 0, 1]), unit([0, 0, 1]), label="clock")
     for obs, tau, n_nodes in ((poor, 2.0, 1), (good, 10.0, 2)):
-        g = Psgg(PsggParams(tau=tau), vocab)
+        g = Psgg(PsggParams(belief="paper", tau=tau), vocab)
         g.integrate([observation(whole, unit([1, 0, 0]), unit([1, 0, 0]))], frame_id=1, camera_xy=(0.6, -1.5))
         g.integrate([obs], frame_id=2, camera_xy=(0.6, -1.0))
         frag = g.nodes.get(1)
         # poor: q = softmax(2 cos) is nearly flat, H ~ ln 3 = 1.10 >= 1.0; good: q ∝ (1, 1, e^10), H ~ 0.001
         assert len(g.nodes) == n_nodes, frag.entropy if frag is not None else None
-    g = Psgg(PsggParams(tau=2.0, merge_fragment_min_entropy=2.0), vocab)  # the route off (H <= ln 3 < 2)
+    # the route off (H <= ln 3 < 2)
+    g = Psgg(PsggParams(belief="paper", tau=2.0, merge_fragment_min_entropy=2.0), vocab)
     g.integrate([observation(whole, unit([1, 0, 0]), unit([1, 0, 0]))], frame_id=1, camera_xy=(0.6, -1.5))
     g.integrate([poor], frame_id=2, camera_xy=(0.6, -1.0))
     assert len(g.nodes) == 2

@@ -44,7 +44,10 @@ def test_state_round_trip_keeps_node_local_state() -> None:
         np.testing.assert_array_equal(a.f_vis, b.f_vis)
         np.testing.assert_array_equal(a.f_text, b.f_text)
         np.testing.assert_array_equal(a.log_belief, b.log_belief)
-        assert a.views == b.views and a.n_detections == b.n_detections
+        assert a.n_detections == b.n_detections and a.existence_log_odds == b.existence_log_odds
+        assert [(e.frame_id, e.camera_x_m, e.camera_y_m, e.weight) for e in a.evidence] == [
+            (e.frame_id, e.camera_x_m, e.camera_y_m, e.weight) for e in b.evidence]
+        np.testing.assert_array_equal([e.log_q for e in a.evidence], [e.log_q for e in b.evidence])
     assert sorted(h.edges) == sorted(g.edges) and g.edges
     # the restored generator keeps associating: re-observing the mug updates node 1
     report = h.integrate([observation(box_surface((0.2, 0.1, 0.4), (0.3, 0.2, 0.5)), unit([0.1, 1, 0.2]),
@@ -53,8 +56,8 @@ def test_state_round_trip_keeps_node_local_state() -> None:
 
 
 def test_other_versions_are_refused_with_advice() -> None:
-    data = msgpack.packb({"header": {"format": "scout-graph", "version": 2}, "graph": {}})
-    with pytest.raises(StateFormatError, match=r"version 2.*reads version 1.*move the file away"):
+    data = msgpack.packb({"header": {"format": "scout-graph", "version": 1}, "graph": {}})
+    with pytest.raises(StateFormatError, match=r"version 1.*reads version 2.*move the file away.*per-frame evidence"):
         load_state(data, PsggParams())
     with pytest.raises(StateFormatError, match="not a scout-graph file"):
         load_state(msgpack.packb({"header": {"format": "other"}}), PsggParams())

@@ -56,7 +56,7 @@ def test_graph_service_end_to_end_and_restart(bus: LoopbackBus, client: Node, tm
     frames_pub = client.publisher(K.FRAME, block=True)
     obs_pub = client.publisher(K.OBSERVATIONS, block=True)
     env = {**bus.env(), "SCOUT_STATE_DIR": str(tmp_path / "state"), "SCOUT_FRAME_WAIT_S": "0.5",
-           "SCOUT_PSGG__TAU": "3"}
+           "SCOUT_PSGG__TAU": "3", "SCOUT_PSGG__BELIEF": "paper"}
     T1 = camera_pose(x_m=0.5, y_m=-1.5, yaw_rad=np.pi / 2, height_m=1.0, pitch_rad=0.3)
     T2 = camera_pose(x_m=1.5, y_m=-1.0, yaw_rad=2.4, height_m=1.0, pitch_rad=0.3)
 
@@ -82,6 +82,7 @@ def test_graph_service_end_to_end_and_restart(bus: LoopbackBus, client: Node, tm
         assert [u.version for u in updates] == [1, 2] and updates[1].frames_integrated == 2
         state = client.get(K.GRAPH_STATE, timeout_s=5)
         assert isinstance(state, SceneGraph) and state.version == 2 and state.labels == LABELS
+        assert state.belief_model == "paper"  # the environment reached the core's parameters
         assert sorted(n.label for n in state.nodes) == ["clock", "mug", "shelf"]
         mug = next(n for n in state.nodes if n.label == "mug")
         assert mug.n_detections == 2 and len(mug.bearings_rad) == 2

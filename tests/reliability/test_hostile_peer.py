@@ -22,12 +22,12 @@ from reliability_harness import rss_kib, stack_options, tapped_stack
 
 from common import keys as K
 from common.messages import (
+    SCHEMA_VERSION,
     BasePose,
     Goal,
     GoalResult,
     MissionCommand,
     MissionStatus,
-    SCHEMA_VERSION,
     RobotDescription,
     SceneGraph,
     encode,
