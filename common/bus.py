@@ -140,11 +140,21 @@ def free_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
-def open_session(bus: BusConfig) -> zenoh.Session:
-    """Open a Zenoh session, retrying a client's connection until ``open_timeout_s`` (the router may start later)."""
+class ServiceStopped(BaseException):
+    """A stop (SIGTERM/SIGINT) arrived before the service was serving: start-up is abandoned and the process exits 0
+    (``common.service.service_main``). A BaseException, so that no ``except Exception`` in start-up code eats it."""
+
+
+def open_session(bus: BusConfig, *, stop: threading.Event | None = None) -> zenoh.Session:
+    """Open a Zenoh session, retrying a client's connection until ``open_timeout_s`` (the router may start later).
+
+    ``stop`` set while retrying (the service got SIGTERM) ends the wait at once with ``ServiceStopped``: without it
+    a client asked to stop kept waiting for the router for the whole timeout, then failed with exit code 1."""
     deadline = time.monotonic() + bus.open_timeout_s
     delay_s = 0.1
     while True:
+        if stop is not None and stop.is_set():
+            raise ServiceStopped("stopped while waiting for the router")
         try:
             return zenoh.open(bus.zenoh_config())
         except zenoh.ZError as exc:
@@ -153,7 +163,10 @@ def open_session(bus: BusConfig) -> zenoh.Session:
                     f"cannot open a Zenoh {bus.mode} session ({bus.connect or bus.listen}): {exc}"
                 ) from exc
             log.info("router not reachable yet, retrying", extra=kv(connect=bus.connect, delay_s=delay_s))
-            time.sleep(delay_s)
+            if stop is not None:
+                stop.wait(delay_s)
+            else:
+                time.sleep(delay_s)
             delay_s = min(delay_s * 2, 2.0)
 
 
@@ -445,7 +458,7 @@ class Node:
         if self._handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, self._on_signal)
-        self._session = open_session(self.bus)
+        self._session = open_session(self.bus, stop=self.stopping)
         try:
             self._entities.append(self.session.liveliness().declare_token(K.alive_key(self.bus.robot, self.service)))
             self._entities.append(self.session.declare_queryable(K.diag_key(self.bus.robot, self.service),
