@@ -77,8 +77,11 @@ def test_two_robots_on_one_router_never_see_each_other(plain_router: Any, tmp_pa
             assert wait_until(lambda: all(len(v) >= 5 for v in seen.values()), timeout_s=30), procs[0].log_text()
             assert {g.reason for g in seen["robot0"]} == {"robot0"}
             assert {g.reason for g in seen["robot1"]} == {"robot1"}
-            assert watchers[0].alive_services() == {"sim", "watcher"}
-            assert watchers[1].alive_services() == {"planner", "watcher"}
+            # Each robot's own `scout bus echo` (a "bus-tool" token) may still be running or gone by now, depending on
+            # how fast it started (a fresh clone compiles its bytecode first: that made this test fail once).
+            # What matters is that no service of the other robot is visible.
+            assert watchers[0].alive_services() - {"bus-tool"} == {"sim", "watcher"}
+            assert watchers[1].alive_services() - {"bus-tool"} == {"planner", "watcher"}
         finally:
             for node in watchers:
                 node.close()
