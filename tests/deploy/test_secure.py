@@ -60,11 +60,13 @@ def test_valid_credentials_open_and_anything_less_is_refused(secure_router: Any,
 def test_each_service_writes_only_its_own_keys(secure_router: Any, certs: Path, kit: Any) -> None:
     ep = secure_router.endpoint
     got: Counter[str] = Counter()
+    arrived: list[str] = []  # every key, in arrival order: one subscriber, so one callback thread, in link order
     with (Node("bus-tool", kit.secure_bus(certs, ep, "bus-tool"), handle_signals=False) as reader,
           Node("perception", kit.secure_bus(certs, ep, "perception"), handle_signals=False) as perception,
           Node("sim", kit.secure_bus(certs, ep, "sim"), handle_signals=False) as sim):
         for key in (K.GOAL, K.OBSERVATIONS, K.FRAME):
             reader.subscribe(key, lambda _msg, key=key: got.update([key]))
+        reader.subscribe_raw("**", lambda key, _payload: arrived.append(key))
         sim.queryable(K.OCCUPANCY, lambda _req: SAMPLES[K.OCCUPANCY])
         perception.queryable(K.GRAPH_STATE, lambda _req: SAMPLES[K.GRAPH_STATE])  # graph's queryable: denied
         perception.session.liveliness().declare_token(K.alive_key("robot0", "planner"))  # impersonation: denied
@@ -81,8 +83,10 @@ def test_each_service_writes_only_its_own_keys(secure_router: Any, certs: Path, 
         assert reader.alive_services() == {"bus-tool", "perception", "sim"}
         stats = reader.get_stats("sim")
         assert stats is not None and stats.counters["tx.sim/frame"] == 5
-        time.sleep(0.3)  # the goals, had they passed, were ahead of observations that already arrived
-        assert got[K.GOAL] == 0
+        # No wait needed: each goal went out on the perception session before an observation that has arrived, and
+        # the router forwards one link's messages in order, so a goal that passed would be ahead of them in arrived.
+        assert wait_until(lambda: arrived.count(K.OBSERVATIONS) >= 5, timeout_s=10), arrived
+        assert K.GOAL not in arrived and got[K.GOAL] == 0
         assert perception.counters["tx.planner/goal"] == 5  # they were sent: the router dropped them
 
 
@@ -105,6 +109,9 @@ def test_a_password_does_not_work_with_another_services_certificate(secure_route
         time.sleep(0.2)
         ok.put(replace(SAMPLES[K.OBSERVATIONS], backend="control"))
         assert wait_until(lambda: "control" in got, timeout_s=10)
+        # The one negative check here that still rests on a quiet period: the router drops everything the mixed
+        # session sends (publications, queries, declarations), so nothing on its link can serve as a barrier, and
+        # messages of two sessions have no order between them.
         time.sleep(0.2)
         # Neither role's policy matches user=perception with CN=sim: nothing of the mixed session passes.
         assert got == ["control"]
@@ -129,13 +136,13 @@ def test_tls_without_client_certificates(certs: Path, kit: Any, tmp_path: Path) 
         got: list[Any] = []
         with (Node("bus-tool", kit.secure_bus(certs, endpoint, "bus-tool", mtls=False), handle_signals=False) as r,
               Node("planner", kit.secure_bus(certs, endpoint, "planner", mtls=False), handle_signals=False) as p):
-            r.subscribe(K.GOAL, got.append)
-            r.subscribe(K.GRAPH_UPDATE, got.append)
+            # One subscriber for both keys: its callback sees the planner link's messages in the order sent, so
+            # once the third goal is in, a graph update that passed (each was sent before a goal) would be too.
+            r.subscribe_raw("**", lambda key, _payload: got.append(key))
             pub, bad = p.publisher(K.GOAL), p.publisher(K.GRAPH_UPDATE)
             assert wait_until(lambda: pub.has_subscribers, timeout_s=10)
             for _ in range(3):
                 bad.put(SAMPLES[K.GRAPH_UPDATE])
                 pub.put(SAMPLES[K.GOAL])
-            assert wait_until(lambda: len(got) >= 3, timeout_s=10)
-            time.sleep(0.3)
-            assert [type(m).__name__ for m in got] == ["Goal"] * 3
+            assert wait_until(lambda: got.count(K.GOAL) >= 3, timeout_s=10), got
+            assert got == [K.GOAL] * 3
