@@ -57,7 +57,9 @@ class PsggParams:
     # "dirichlet" = novelty-weighted Dirichlet evidence, with existence (services/graph/existence.py)
     belief: str = "dirichlet"
     prior_concentration: float = 1.0  # a_0: the symmetric prior's total concentration
-    evidence_per_view: float = 10.0  # kappa: concentration one new, full-quality view adds
+    # kappa: concentration one new, full-quality view adds; fitted on the train suite (bench/fit_sensor.py: minimum
+    # NLL of the true label under P(c is the label) over 1-6 embedded views per object, 489 cases; docs/data)
+    evidence_per_view: float = 1.0
     novelty_theta_star_rad: float = math.pi / 4  # the paper's theta*: a view this far in bearing is new
     novelty_distance_scale: float = math.log(2.0)  # ... and so is one at twice (or half) the range
     label_samples: int = 512  # Dirichlet draws behind the published P(c is the label) (seeded by node id)

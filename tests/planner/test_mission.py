@@ -185,3 +185,53 @@ def test_stubborn_node_is_detected_and_the_pure_paper_mode_does_not() -> None:
     assert not any("unresolved" in e for e in ev_p)
     assert final_a.converged
     assert final_a.step <= final_p.step  # on this toy scene, adapting does not cost extra observations
+
+
+def test_a_refused_goal_is_reported_and_does_not_count_as_an_observation() -> None:
+    w = world()
+    first = mission(world()).next_goal()
+    assert first is not None
+    w.unreachable_xy, w.unreachable_radius_m = (first.x_m, first.y_m), 0.05  # the sim refuses it, no frame
+    io = FakeIO(w)
+    final = run_mission(mission(w, max_steps=6), io)
+    assert final.refused_goals == 1 and final.step == 6
+    assert len(io.goals) == 7  # six observations plus the refused goal
+    assert sum(1 for s in io.statuses if s.goal is not None) == 7
+
+
+def test_runs_of_refusals_end_the_mission() -> None:
+    w = world()
+    w.unreachable_xy, w.unreachable_radius_m = (2.5, 2.0), 100.0  # every goal refused
+    io = FakeIO(w)
+    final = run_mission(mission(w, PlannerConfig(max_consecutive_failures=3), max_steps=10), io)
+    assert final.done and final.step == 0 and final.refused_goals == 3 and "refused" in final.reason
+
+
+class ForgetfulWorld(S.ToyWorld):
+    """A toy graph that forgets where node 6 was seen from (as when a fragment is re-created under a new id) and
+    never resolves it: the paper's planner then asks for the same best view again and again."""
+
+    def go(self, goal_id: int, x_m: float, y_m: float, yaw_rad: float) -> GoalResult:
+        result = super().go(goal_id, x_m, y_m, yaw_rad)
+        self.bearings[6] = []
+        return result
+
+
+def _repeats(avoid: bool) -> tuple[int, MissionStatus]:
+    w = ForgetfulWorld(robot=S.robot_description(), occupancy=S.room_map(), nodes=S.shelf_nodes(),
+                       hard={6: 4.0}, hard_sector_rad=0.01)
+    io = FakeIO(w)
+    final = run_mission(mission(w, PlannerConfig(adaptive=False, avoid_repeated_poses=avoid), max_steps=25), io)
+    poses = [(s.achieved_pose.x_m, s.achieved_pose.y_m, s.achieved_pose.yaw_rad) for s in io.statuses
+             if s.achieved_pose is not None and s.goal is not None]
+    repeats = sum(1 for k, g in enumerate(io.goals[1:], start=1)
+                  if any(math.hypot(g.x_m - x, g.y_m - y) <= 0.10
+                         and abs(math.remainder(g.yaw_rad - yaw, math.tau)) <= math.radians(6.0)
+                         for x, y, yaw in poses[:k]))
+    return repeats, final
+
+
+def test_no_goal_repeats_a_pose_already_looked_from() -> None:
+    assert _repeats(False)[0] >= 3  # the failure: one view asked for again and again
+    repeats, final = _repeats(True)
+    assert repeats == 0 and final.repeated_poses == 0

@@ -141,3 +141,41 @@ def test_empty_graph_and_no_free_space() -> None:
     p2 = UGTPlanner(cfg, grid, CoverageModel(grid, max_range_m=4.0, fov_x_rad=1.0), S.robot_description())
     decision, why = p2.decide(nodes_from_graph(None), (0.2, 0.2))
     assert decision is None and "traversable" in why
+
+
+def _dirichlet_graph(belief: str) -> tuple[object, int, int]:
+    """A graph built by the graph core itself: node 0 seen from six bearings 60 degrees apart with evidence that
+    stays flat over all three labels (irreducibly ambiguous), node 1 seen once with clear evidence."""
+    from services.graph.core import Psgg, Vocab
+    from services.graph.params import PsggParams
+    from services.graph.synthetic import box_surface, observation, unit
+
+    vocab = Vocab.create(vocabulary_id="v", model_id="t", labels=["mug", "clock", "bowl"], embeddings=np.eye(3))
+    g = Psgg(PsggParams(belief=belief, tau=5.0), vocab)
+    ambiguous = box_surface((2.4, 1.9, 0.7), (2.6, 2.1, 0.9))
+    clear = box_surface((0.9, 2.4, 0.7), (1.1, 2.6, 0.9))
+    for k in range(6):
+        b = k * math.pi / 3
+        g.integrate([observation(ambiguous, unit([1, 1, 1]), unit([1, 0, 0]))], frame_id=k,
+                    camera_xy=(2.5 + 1.0 * math.cos(b), 2.0 + 1.0 * math.sin(b)))
+    g.integrate([observation(clear, unit([1, 0.3, 0]), unit([1, 0, 0]))], frame_id=6, camera_xy=(1.0, 1.5))
+    return g.to_message(version=1, frame_id=6, stamp_s=0.0), 0, 1
+
+
+def test_an_ambiguous_node_with_flat_evidence_from_six_bearings_attracts_no_views() -> None:
+    planner = make_planner(PlannerConfig())
+    graph, amb, clear = _dirichlet_graph("dirichlet")
+    nodes = nodes_from_graph(graph)
+    assert nodes.dirichlet and graph.nodes[amb].ambiguous and not graph.nodes[clear].ambiguous
+    travel = planner.grid.travel_field((2.5, 1.0))
+    assert travel is not None
+    cands, s_travel = planner.generate(nodes, travel, PlannerMemory())
+    vis = planner.visibility_model(nodes).compute(cands.xy, cands.yaw)
+    dI = planner.score(nodes, cands, vis, s_travel).dH
+    assert dI[:, amb].max() < 0.25 * dI[:, clear].max()  # a view of it is worth little next to the other node
+    decision, _ = planner.decide(nodes, (2.5, 1.0))
+    assert decision is not None and decision.focus_node_id != amb and decision.target_node_id != amb
+    # the paper's gain H (1 - exp(-alpha Obs)) on the paper's belief: the same node draws views
+    paper = nodes_from_graph(_dirichlet_graph("paper")[0])
+    dH = planner.score(paper, cands, planner.visibility_model(paper).compute(cands.xy, cands.yaw), s_travel).dH
+    assert dH[:, amb].max() > dH[:, clear].max()
