@@ -5,7 +5,9 @@ Two scales:
   0.5 m lattice; decisions timed along a closed-loop ToyWorld mission (so histories and coverage evolve);
 - large: a 30 x 20 m hall with shelf rows holding 500 nodes and a lattice spacing fitted to give about 10,000
   candidates; decisions timed from several robot positions.
-Prints a table and ends with one line of JSON. Run: ``.venv/bin/python bench/planner.py [--quick]``.
+Both scales run with the paper's gain (ΔH) and, as ``*_dirichlet``, with the Dirichlet belief's expected epistemic
+gain (ΔI over 30 labels, ``services/planner/ugt.py``). Prints a table and ends with one line of JSON.
+Run: ``.venv/bin/python bench/planner.py [--quick]``.
 """
 
 from __future__ import annotations
@@ -35,14 +37,18 @@ def summarise(timings: list[dict[str, float]]) -> dict[str, float]:
     return {k: 1000.0 * statistics.median(t[k] for t in timings) for k in STAGES}
 
 
-def bench_paper(n_decisions: int) -> dict[str, float]:
+def bench_paper(n_decisions: int, *, dirichlet: bool = False) -> dict[str, float]:
     robot = S.robot_description()
     w = S.ToyWorld(robot=robot, occupancy=S.room_map(), nodes=S.shelf_nodes(), pose_noise_m=0.1,
                    pose_noise_rad=math.radians(6), seed=0)
+
+    def graph():  # type: ignore[no-untyped-def]
+        return S.dirichlet_graph(w.graph().nodes) if dirichlet else w.graph()
+
     cfg = PlannerConfig(adaptive=False)
     t0 = time.perf_counter()
     m = Mission(cfg, mission_id="bench", method="scout", max_steps=n_decisions, occupancy=w.occupancy,
-                robot=robot, graph=w.graph())
+                robot=robot, graph=graph())
     setup_ms = 1000.0 * (time.perf_counter() - t0)
     timings, n_cands, rays = [], [], []
     while True:
@@ -56,7 +62,7 @@ def bench_paper(n_decisions: int) -> dict[str, float]:
         n_cands.append(goal.scores["n_candidates"])
         rays.append(m.planner._vis_model.last_rays_cast if m.planner._vis_model else 0)
         m.on_result(w.go(goal.goal_id, goal.x_m, goal.y_m, goal.yaw_rad))
-        m.on_graph(w.graph())
+        m.on_graph(graph())
         m.end_step()
         if m.done:
             break
@@ -88,7 +94,7 @@ def hall(width_m: float = 30.0, depth_m: float = 20.0, n_nodes: int = 500, res_m
     return OccupancyMap(resolution_m=res_m, origin_x_m=0.0, origin_y_m=0.0, grid=grid), nodes
 
 
-def bench_large(n_decisions: int, target_candidates: int = 10_000) -> dict[str, float]:
+def bench_large(n_decisions: int, target_candidates: int = 10_000, *, dirichlet: bool = False) -> dict[str, float]:
     occ, nodes = hall()
     robot = S.robot_description(x_m=1.0, y_m=1.0)
     # Fit the lattice spacing to about target_candidates candidates (8 headings per point).
@@ -103,7 +109,7 @@ def bench_large(n_decisions: int, target_candidates: int = 10_000) -> dict[str, 
     m = Mission(cfg, mission_id="bench", method="scout", max_steps=n_decisions, occupancy=occ, robot=robot,
                 graph=S.graph_of(nodes))
     setup_ms = 1000.0 * (time.perf_counter() - t0)
-    ns = nodes_from_graph(S.graph_of(nodes))
+    ns = nodes_from_graph(S.dirichlet_graph(nodes) if dirichlet else S.graph_of(nodes))
     rng = np.random.default_rng(1)
     lattice = m.planner.lattice_xy
     timings, n_cands, rays = [], [], []
@@ -127,12 +133,14 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer decisions")
     args = parser.parse_args()
     paper = bench_paper(10 if args.quick else 30)
+    paper_d = bench_paper(10 if args.quick else 30, dirichlet=True)
     large = bench_large(3 if args.quick else 7)
-    for name, r in (("paper", paper), ("large", large)):
-        print(f"{name:6s} decisions={r['decisions']:3.0f} candidates={r['n_candidates']:7.0f} "
+    large_d = bench_large(3 if args.quick else 7, dirichlet=True)
+    for name, r in (("paper", paper), ("paper_dirichlet", paper_d), ("large", large), ("large_dirichlet", large_d)):
+        print(f"{name:15s} decisions={r['decisions']:3.0f} candidates={r['n_candidates']:7.0f} "
               f"rays_cast={r['rays_cast']:9.0f}  median ms: " + "  ".join(f"{k}={r[k]:.1f}" for k in STAGES)
               + f"  (first decision {r['first_decision_ms']:.1f} ms, setup {r['setup_ms']:.0f} ms)")
-    print(json.dumps({"paper": paper, "large": large}))
+    print(json.dumps({"paper": paper, "paper_dirichlet": paper_d, "large": large, "large_dirichlet": large_d}))
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,77 +20,29 @@ from common.messages import GraphEdge, GraphNode, Observation, QueryMatch, Scene
 from services.graph import belief as bel
 from services.graph import edges as edge_rules
 from services.graph import existence as ex
+from services.graph import merge
 from services.graph.belief import FrameEvidence
 from services.graph.params import PsggParams
+from services.graph.voxels import (
+    bounded_downsample,
+    box_iou_matrix,
+    cosine,
+    key_voxel_size,
+    l2_normalize,
+    overlap_from_keys,
+    raw_voxel_keys,
+    thicken,
+    voxel_downsample,
+    voxel_keys,
+)
 
 # ---------------------------------------------------------------------------------------------------------------
 # Formulas (each unit-tested on hand-computed values)
 
 
-def l2_normalize(v: np.ndarray) -> np.ndarray:
-    """``v / ||v||`` (float64); a zero vector stays zero."""
-    v = np.asarray(v, dtype=np.float64)
-    n = float(np.linalg.norm(v))
-    return v / n if n > 0 else v.copy()
-
-
-def cosine(a: np.ndarray, b: np.ndarray) -> float:
-    """sim(a, b) = a.b / (|a| |b|), 0 when either is zero."""
-    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
-    if na == 0 or nb == 0:
-        return 0.0
-    return float(np.dot(np.asarray(a, np.float64), np.asarray(b, np.float64)) / (na * nb))
-
-
 def association_score(s_sp: float, s_vis: float, s_text: float, p: PsggParams) -> float:
     """A(d, o_i) = l_sp S_sp + l_vis S_vis + l_text S_text."""
     return p.lambda_sp * s_sp + p.lambda_vis * s_vis + p.lambda_text * s_text
-
-
-_KEY_OFFSET = 1 << 20  # voxel indices in [-2^20, 2^20) per axis pack into one int64
-
-
-def _raw_keys(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    idx = np.floor(np.asarray(points, np.float64) / voxel_m).astype(np.int64) + _KEY_OFFSET
-    return (idx[:, 0] << 42) | (idx[:, 1] << 21) | idx[:, 2]
-
-
-def voxel_keys(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    """Sorted unique int64 keys of the voxels (edge ``voxel_m``) that hold ``points``."""
-    return np.unique(_raw_keys(points, voxel_m))
-
-
-def boxes_intersect(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray,
-                    margin_m: float = 0.0) -> bool:
-    """3D axis-aligned box intersection check, both boxes grown by ``margin_m``."""
-    return bool(np.all(min_a - margin_m <= max_b + margin_m) and np.all(min_b - margin_m <= max_a + margin_m))
-
-
-def spatial_overlap(points_d: np.ndarray, node_keys: np.ndarray, voxel_m: float) -> float:
-    """Overlap ratio of support points: the fraction of d's points lying in a voxel that holds points of o_i
-    (``node_keys`` from ``voxel_keys``). The caller applies the 3D box intersection check first (S_sp = 0 if it
-    fails)."""
-    if len(points_d) == 0:
-        return 0.0
-    keys, counts = np.unique(_raw_keys(points_d, voxel_m), return_counts=True)
-    return overlap_from_keys(keys, counts, node_keys)
-
-
-def overlap_from_keys(obs_keys: np.ndarray, obs_counts: np.ndarray, node_keys: np.ndarray) -> float:
-    """``spatial_overlap`` from d's unique voxel keys and their point counts (computed once per observation)."""
-    if len(node_keys) == 0 or len(obs_keys) == 0:
-        return 0.0
-    pos = np.minimum(np.searchsorted(node_keys, obs_keys), len(node_keys) - 1)
-    return float(obs_counts[node_keys[pos] == obs_keys].sum() / obs_counts.sum())
-
-
-def key_voxel_size(overlap_voxel_m: float, voxel_m: float, point_voxel_m: float = 0.01) -> float:
-    """Voxel edge for a node's S_sp cache: ``overlap_voxel_m`` while its points keep the base resolution
-    (``voxel_m <= point_voxel_m``); once thinned, the smallest multiple of ``voxel_m`` not below it, so the cache grid
-    is the thinning grid (a 2 cm-thinned node's centroids in 2.5 cm voxels would leave holes)."""
-    if voxel_m <= point_voxel_m * (1 + 1e-9):
-        return overlap_voxel_m
-    return voxel_m * math.ceil(overlap_voxel_m / voxel_m - 1e-9)
 
 
 def count_weighted_embedding(f_node: np.ndarray, n_node: int, f_new: np.ndarray, n_new: int = 1) -> np.ndarray:
@@ -145,27 +96,6 @@ def shannon_entropy(p: np.ndarray) -> float:
     return float(-np.sum(nz * np.log(nz)))
 
 
-def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    """One point per occupied voxel (the centroid of the voxel's points), float32, in voxel-key order."""
-    pts = np.asarray(points, np.float64)
-    if len(pts) == 0:
-        return np.zeros((0, 3), np.float32)
-    uniq, inverse, counts = np.unique(_raw_keys(pts, voxel_m), return_inverse=True, return_counts=True)
-    out = np.empty((len(uniq), 3), np.float32)
-    for axis in range(3):
-        out[:, axis] = np.bincount(inverse, weights=pts[:, axis], minlength=len(uniq)) / counts
-    return out
-
-
-def bounded_downsample(points: np.ndarray, voxel_m: float, max_points: int) -> tuple[np.ndarray, float]:
-    """Voxel-downsample, doubling the voxel size until at most ``max_points`` remain; returns (points, voxel_m)."""
-    out = voxel_downsample(points, voxel_m)
-    while len(out) > max_points:
-        voxel_m *= 2.0
-        out = voxel_downsample(out, voxel_m)
-    return out, voxel_m
-
-
 def greedy_one_to_one(scores: np.ndarray, threshold: float, *, eligible: np.ndarray | None = None) -> dict[int, int]:
     """One-to-one assignment of observations (rows) to nodes (columns): repeatedly take the highest remaining
     A(d, o) whose row and column are both free, among pairs with A above ``threshold`` (or marked in the boolean
@@ -198,41 +128,6 @@ def association_eligible(s_sp: np.ndarray, scores: np.ndarray, box_iou_do: np.nd
     gate = s_sp > p.association_min_overlap
     same_space = (s_sp >= p.association_overlap_override) & (box_iou_do >= p.association_override_min_iou)
     return gate & ((scores > p.association_threshold) | same_space)
-
-
-def box_iou_matrix(d_min: np.ndarray, d_max: np.ndarray, o_min: np.ndarray, o_max: np.ndarray) -> np.ndarray:
-    """(J, I) box IoU of J boxes ``d`` against I boxes ``o`` (rows of (., 3) corners)."""
-    inter = np.prod(np.clip(np.minimum(d_max[:, None], o_max[None]) - np.maximum(d_min[:, None], o_min[None]), 0,
-                            None), axis=2)
-    union = np.prod(d_max - d_min, axis=1)[:, None] + np.prod(o_max - o_min, axis=1)[None] - inter
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(union > 0, inter / union, 0.0)
-
-
-def box_containment(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> float:
-    """vol(a & b) / min(vol(a), vol(b)) of two axis-aligned boxes: 1 when one lies inside the other."""
-    inter = float(np.prod(np.clip(np.minimum(max_a, max_b) - np.maximum(min_a, min_b), 0, None)))
-    small = min(float(np.prod(max_a - min_a)), float(np.prod(max_b - min_b)))
-    return inter / small if small > 0 else 0.0
-
-
-def _fragment(a: ObjectNode, b: ObjectNode) -> ObjectNode:
-    """The node with the smaller box (the candidate fragment of the other)."""
-    return a if float(np.prod(a.box_max - a.box_min)) <= float(np.prod(b.box_max - b.box_min)) else b
-
-
-def _thick(bmin: np.ndarray, bmax: np.ndarray, min_extent_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Boxes grown about their centre to at least ``min_extent_m`` per axis: a flat observation (only the top of a
-    mug was seen) still has a volume for containment."""
-    grow = np.clip(min_extent_m - (bmax - bmin), 0.0, None) / 2.0
-    return bmin - grow, bmax + grow
-
-
-def box_iou(min_a: np.ndarray, max_a: np.ndarray, min_b: np.ndarray, max_b: np.ndarray) -> float:
-    """vol(a & b) / vol(a | b) of two axis-aligned boxes."""
-    inter = float(np.prod(np.clip(np.minimum(max_a, max_b) - np.maximum(min_a, min_b), 0, None)))
-    union = float(np.prod(max_a - min_a) + np.prod(max_b - min_b)) - inter
-    return inter / union if union > 0 else 0.0
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -346,7 +241,7 @@ class ObjectNode:
         cached = self._voxel_cache.get(voxel_m)
         if cached is not None and cached[0] is self.points:
             return cached[1], cached[2]
-        keys, counts = np.unique(_raw_keys(self.points, voxel_m), return_counts=True)
+        keys, counts = np.unique(raw_voxel_keys(self.points, voxel_m), return_counts=True)
         self._voxel_cache[voxel_m] = (self.points, keys, counts)
         return keys, counts
 
@@ -606,9 +501,9 @@ class Psgg:
         if not points or not nodes:
             return np.zeros((len(points), len(nodes)))
         v = self.p.point_voxel_m
-        d_min, d_max = _thick(np.stack([np.min(q, axis=0) for q in points]).astype(np.float64),
+        d_min, d_max = thicken(np.stack([np.min(q, axis=0) for q in points]).astype(np.float64),
                               np.stack([np.max(q, axis=0) for q in points]).astype(np.float64), v)
-        o_min, o_max = _thick(np.stack([n.box_min for n in nodes]), np.stack([n.box_max for n in nodes]), v)
+        o_min, o_max = thicken(np.stack([n.box_min for n in nodes]), np.stack([n.box_max for n in nodes]), v)
         return box_iou_matrix(d_min, d_max, o_min, o_max)
 
     def spatial_matrix(self, observations: list[Observation], *, points: list[np.ndarray] | None = None
@@ -629,7 +524,7 @@ class Psgg:
             for i in hits:
                 size = nodes[i].key_voxel_m or self.p.overlap_voxel_m
                 if size not in by_size:
-                    by_size[size] = np.unique(_raw_keys(pts, size), return_counts=True)
+                    by_size[size] = np.unique(raw_voxel_keys(pts, size), return_counts=True)
                 keys, counts = by_size[size]
                 S_sp[j, i] = overlap_from_keys(keys, counts, nodes[i].keys)
         return S_sp
@@ -662,100 +557,31 @@ class Psgg:
 
     # -- duplicate merge (beyond the paper) ---------------------------------------------------------------------
     def point_overlap(self, a: ObjectNode, b: ObjectNode) -> float:
-        """max(share of a's points in b's voxels, share of b's points in a's voxels), at the coarser of the two
-        ``key_voxel_m`` (so a fragment lying on the surface of a whole scores high whichever holds more points)."""
-        size = max(a.key_voxel_m, b.key_voxel_m, self.p.overlap_voxel_m)
-        keys_a, counts_a = a.voxel_counts(size)
-        keys_b, counts_b = b.voxel_counts(size)
-        return max(overlap_from_keys(keys_a, counts_a, keys_b), overlap_from_keys(keys_b, counts_b, keys_a))
+        """``merge.point_overlap`` with this graph's parameters."""
+        return merge.point_overlap(a, b, self.p)
 
     def is_duplicate(self, a: ObjectNode, b: ObjectNode) -> bool:
-        """Geometry and embeddings say a and b are one object, by one of three routes:
-
-        1. boxes overlap (IoU >= merge_min_iou) and the embeddings agree (cos f_vis >= merge_min_vis_cos, cos
-           f_text >= merge_min_text_cos);
-        2. one box lies inside the other (containment >= merge_min_containment: a fragment of a large object, whose
-           IoU with the whole is small) and ``point_overlap`` >= merge_min_point_overlap (it lies on the whole's
-           surface; a thing standing on a shelf lies inside the shelf's box but not on its points) and the
-           embeddings agree;
-        3. boxes overlap (IoU >= merge_min_iou) and ``point_overlap`` >= merge_strong_point_overlap, whatever the
-           embeddings: two label hypotheses of one object (its beliefs then multiply, so the labels are evidence);
-        4. containment as in 2, ``point_overlap`` >= merge_fragment_point_overlap and the fragment's (the smaller
-           box's) belief entropy >= merge_fragment_min_entropy, whatever the embeddings: a poor partial view.
-        """
-        iou = box_iou(a.box_min, a.box_max, b.box_min, b.box_max)
-        contain = box_containment(*_thick(a.box_min, a.box_max, self.p.point_voxel_m),
-                                  *_thick(b.box_min, b.box_max, self.p.point_voxel_m))
-        agree = (cosine(a.f_vis, b.f_vis) >= self.p.merge_min_vis_cos
-                 and cosine(a.f_text, b.f_text) >= self.p.merge_min_text_cos)
-        return self._duplicate_rule(iou=iou, contain=contain, agree=agree, overlap=lambda: self.point_overlap(a, b),
-                                    fragment_entropy=lambda: _fragment(a, b).entropy)
-
-    def _duplicate_rule(self, *, iou: float, contain: float, agree: bool, overlap: Callable[[], float],
-                        fragment_entropy: Callable[[], float]) -> bool:
-        p = self.p
-        if iou >= p.merge_min_iou and agree:
-            return True
-        if iou < p.merge_min_iou and contain < p.merge_min_containment:
-            return False
-        ov = overlap()  # only now: the point test is the costly part
-        if iou >= p.merge_min_iou and ov >= p.merge_strong_point_overlap:
-            return True
-        if contain < p.merge_min_containment:
-            return False
-        if agree and ov >= p.merge_min_point_overlap:
-            return True
-        return ov >= p.merge_fragment_point_overlap and fragment_entropy() >= p.merge_fragment_min_entropy
+        """Geometry and embeddings say a and b are one object (``merge.is_duplicate``)."""
+        return merge.is_duplicate(a, b, self.p)
 
     def merge_duplicates(self, touched: list[int]) -> list[tuple[int, int]]:
-        """Merge nodes touched this frame with any node they duplicate (``is_duplicate``; the box tests run for all
-        nodes at once, the point test on the few candidates), until none is left; returns (kept id, removed id)
-        pairs. The older (smaller) id is kept."""
+        """Merge nodes touched this frame with any node they duplicate (``merge.duplicate_of``: the box tests run
+        for all nodes at once, the point test on the few candidates), until none is left; returns (kept id,
+        removed id) pairs. The older (smaller) id is kept."""
         merged: list[tuple[int, int]] = []
         queue = [i for i in touched if i in self.nodes]
-        stacked = None
         while queue:
             a_id = queue.pop()
             if a_id not in self.nodes:
                 continue
-            if stacked is None:
-                ids = list(self.nodes)
-                nodes = list(self.nodes.values())
-                stacked = (ids, np.stack([n.box_min for n in nodes]), np.stack([n.box_max for n in nodes]),
-                           np.stack([n.f_vis for n in nodes]), np.stack([n.f_text for n in nodes]))
-            ids, bmin, bmax, fv, ft = stacked
+            b = merge.duplicate_of(self.nodes[a_id], list(self.nodes.values()), self.p)
+            if b is None:
+                continue
             a = self.nodes[a_id]
-            inter = np.prod(np.clip(np.minimum(bmax, a.box_max) - np.maximum(bmin, a.box_min), 0, None), axis=1)
-            union = np.prod(bmax - bmin, axis=1) + float(np.prod(a.box_max - a.box_min)) - inter
-            # containment on boxes thickened to the point resolution (flat partial views have no volume)
-            tmin, tmax = _thick(bmin, bmax, self.p.point_voxel_m)
-            amin, amax = _thick(a.box_min, a.box_max, self.p.point_voxel_m)
-            t_inter = np.prod(np.clip(np.minimum(tmax, amax) - np.maximum(tmin, amin), 0, None), axis=1)
-            small = np.minimum(np.prod(tmax - tmin, axis=1), float(np.prod(amax - amin)))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                iou = np.where(union > 0, inter / union, 0.0)
-                contain = np.where(small > 0, t_inter / small, 0.0)
-            geo = (iou >= self.p.merge_min_iou) | (contain >= self.p.merge_min_containment)
-            # aggregates are unit (or zero) vectors: dot products are the cosines
-            cos_vis = np.einsum("id,d->i", fv, l2_normalize(a.f_vis))
-            cos_text = np.einsum("id,d->i", ft, l2_normalize(a.f_text))
-            agree = (cos_vis >= self.p.merge_min_vis_cos) & (cos_text >= self.p.merge_min_text_cos)
-            for k in np.nonzero(geo)[0]:
-                b_id = ids[int(k)]
-                if b_id == a_id or b_id not in self.nodes:
-                    continue
-                b = self.nodes[b_id]
-                if not self._duplicate_rule(iou=float(iou[int(k)]), contain=float(contain[int(k)]),
-                                            agree=bool(agree[int(k)]),
-                                            overlap=lambda a=a, b=b: self.point_overlap(a, b),
-                                            fragment_entropy=lambda a=a, b=b: _fragment(a, b).entropy):
-                    continue
-                keep, drop = (a, b) if a_id < b_id else (b, a)
-                self.merge_nodes(keep, drop)
-                merged.append((keep.node_id, drop.node_id))
-                queue.append(keep.node_id)
-                stacked = None
-                break
+            keep, drop = (a, b) if a_id < b.node_id else (b, a)
+            self.merge_nodes(keep, drop)
+            merged.append((keep.node_id, drop.node_id))
+            queue.append(keep.node_id)
         return merged
 
     def merge_nodes(self, keep: ObjectNode, drop: ObjectNode) -> None:

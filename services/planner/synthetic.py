@@ -9,6 +9,7 @@ respond to views from within ``hard_sector_rad`` of a given bearing (an object v
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -141,3 +142,15 @@ class ToyWorld:
         self.frame_id += 1
         return GoalResult(goal_id=goal_id, reached=True, frame_id=self.frame_id, base_pose=self.pose,
                           path_length_m=length)
+
+
+def dirichlet_graph(nodes: list[GraphNode], *, n_labels: int = 30, seed: int = 0) -> SceneGraph:
+    """``graph_of`` as the graph publishes it with the Dirichlet belief: every node gets seeded concentrations (a
+    few views' worth of evidence, some of it split between two labels) over ``n_labels`` labels."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for nd in nodes:
+        alpha = np.full(n_labels, 1.0 / n_labels) + rng.dirichlet(np.full(n_labels, 0.3)) * rng.uniform(0.5, 6.0)
+        out.append(dataclasses.replace(nd, belief=alpha / alpha.sum(), concentration=alpha))
+    g = graph_of(out, n_labels=n_labels)
+    return dataclasses.replace(g, belief_model="dirichlet", evidence_per_view=1.0)

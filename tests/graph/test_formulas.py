@@ -10,18 +10,14 @@ import pytest
 from services.graph.core import (
     association_score,
     bayes_update,
-    bounded_downsample,
-    box_iou,
     count_weighted_embedding,
     greedy_one_to_one,
     in_frame_belief,
     log_bayes_update,
     shannon_entropy,
-    spatial_overlap,
-    voxel_downsample,
-    voxel_keys,
 )
 from services.graph.params import PsggParams
+from services.graph.voxels import bounded_downsample, box_iou, spatial_overlap, voxel_downsample, voxel_keys
 
 
 def test_association_is_the_weighted_sum() -> None:
