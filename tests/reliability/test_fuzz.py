@@ -270,20 +270,19 @@ def _assert_served(stack: Stack) -> None:
     assert wait_until(stopped, timeout_s=10, period_s=0.2)
 
 
-def _flood(stack: Stack, wire: dict[str, Any], *, base_id: int, rate_hz: float, duration_s: float) -> dict[str, Any]:
-    """Publish frames at ``rate_hz`` for ``duration_s``, wait until the pipeline is idle again, and report."""
+def _flood(stack: Stack, wire: dict[str, Any], *, base_id: int, n: int) -> dict[str, Any]:
+    """Publish ``n`` frames back to back (as fast as the bus takes them), wait until the pipeline is idle again, and
+    report. Unpaced, the flood outruns perception on any machine: sending a frame costs a fraction of decoding it, so
+    newest-wins is exercised without depending on how fast perception is."""
     node = stack.node
     assert node is not None
     seen = stack.taps.observations  # type: ignore[attr-defined]
     before = _counters(stack)
-    n = int(rate_hz * duration_s)
-    t0 = sent_s = time.monotonic()
-    for i in range(n):
-        node.put_raw(K.FRAME, _pack({**wire, "frame_id": base_id + i}))
-        sent_s = time.monotonic()
-        wait_s = t0 + (i + 1) / rate_hz - sent_s
-        if wait_s > 0:
-            time.sleep(wait_s)  # pacing of the flood itself, not a wait for a result
+    payloads = [_pack({**wire, "frame_id": base_id + i}) for i in range(n)]
+    t0 = time.monotonic()
+    for payload in payloads:
+        node.put_raw(K.FRAME, payload)
+    sent_s = time.monotonic()
     last = base_id + n - 1
     assert wait_until(lambda: last in seen, timeout_s=10), "the newest frame was never processed"
     latency_s = seen[last] - sent_s
@@ -294,12 +293,20 @@ def _flood(stack: Stack, wire: dict[str, Any], *, base_id: int, rate_hz: float, 
                                                          + c.get("rejected.perception/observations", 0))
 
     assert wait_until(graph_idle, timeout_s=30, period_s=0.3), "the graph never drained its queue"
+
+    def trimmed() -> bool:  # memory is compared once each service has handed the burst's buffers back
+        c = _counters(stack)
+        return all(c[svc].get("memory.trims", 0) > before[svc].get("memory.trims", 0)
+                   for svc in ("perception", "graph"))
+
+    assert wait_until(trimmed, timeout_s=20, period_s=0.3), "no heap trim after the flood"
     after = _counters(stack)
 
     def delta(svc: str, name: str) -> int:
         return after[svc].get(name, 0) - before[svc].get(name, 0)
 
-    return {"sent": n, "rate_hz": rate_hz, "perception_rx": delta("perception", "rx.sim/frame"),
+    return {"sent": n, "rate_hz": round(n / max(sent_s - t0, 1e-6)),
+            "perception_rx": delta("perception", "rx.sim/frame"),
             "processed": delta("perception", "frames.processed"),
             "overwritten": delta("perception", "dropped.sim/frame"),
             "graph_rx": delta("graph", "rx.sim/frame"), "integrated": delta("graph", "graph.frames_integrated"),
@@ -308,23 +315,24 @@ def _flood(stack: Stack, wire: dict[str, Any], *, base_id: int, rate_hz: float, 
 
 
 def test_frame_flood_stays_bounded(stack: Stack) -> None:
-    """Two 40 Hz frame floods of 3 s to perception and graph: every frame is processed or counted as overwritten
-    (newest wins), the newest frame's observations arrive promptly, and memory after the second flood is where the
-    first left it."""
+    """Two floods of 120 frames sent back to back to perception and graph: newest wins (the flood's last frame is
+    processed, older ones are overwritten and counted, never queued), every frame is accounted for, and memory
+    after the second flood is where the first left it. Counts vary with the machine; these properties do not."""
     # Quarter-VGA frames with two segmented objects (ground-truth ids 0 and 1): realistic work per frame.
     frame = sample_messages(width=320, height=240)[K.FRAME]
     seg = np.full((240, 320), -1, np.int32)
     seg[60:180, 40:140], seg[100:200, 200:300] = 0, 1
     wire = msgpack.unpackb(encode(replace(frame, segmentation=seg)), raw=False)
-    first = _flood(stack, wire, base_id=5_000_000, rate_hz=40.0, duration_s=3.0)
-    second = _flood(stack, wire, base_id=6_000_000, rate_hz=40.0, duration_s=3.0)
+    first = _flood(stack, wire, base_id=5_000_000, n=120)
+    second = _flood(stack, wire, base_id=6_000_000, n=120)
     print(f"flood 1: {first}\nflood 2: {second}")
     for run in (first, second):
         assert run["perception_rx"] >= run["sent"] and run["graph_rx"] >= run["sent"]
-        # every frame was either handled or overwritten by a newer one (and counted): newest wins. Whether the flood
-        # outruns perception at all depends on the machine, so that is reported, not asserted.
+        # Every frame was either handled or overwritten by a newer one (and counted): newest wins. The last one
+        # is never overwritten, so it is always processed (checked in _flood).
         assert run["processed"] + run["overwritten"] >= run["sent"] - 1
-        assert run["latency_ms"] < 5000
+        assert run["overwritten"] >= 1, run  # the flood did outrun perception: the mailbox dropped, not queued
+        assert run["processed"] < run["sent"], run
     for name in ("perception", "graph"):
         grew_kib = second["rss_kib"][name] - first["rss_kib"][name]
         assert grew_kib < 32 * 1024, f"{name} RSS kept growing: {first['rss_kib'][name]} -> {second['rss_kib'][name]}"
