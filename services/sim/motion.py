@@ -103,6 +103,21 @@ class Navigator:
             return f"goal ({x_m:.2f}, {y_m:.2f}) is inside an obstacle or within {self.footprint_radius_m} m of one"
         return ""
 
+    def start_problem(self, x_m: float, y_m: float) -> str:
+        """'' when a base standing at (x, y) can move, else why not. The start cell itself may be blocked (the
+        footprint may graze an obstacle, as the tolerance model allows), but when it and all eight neighbours are
+        blocked the base is inside an obstacle: ``path_length_m`` finds no path from there to anywhere, and every
+        goal would fail with "no collision-free path"."""
+        c = self.cell(x_m, y_m)
+        if c is None:
+            return f"({x_m:.3g}, {y_m:.3g}) is off the map"
+        h, w = self.blocked.shape
+        rows, cols = slice(max(0, c[0] - 1), min(h, c[0] + 2)), slice(max(0, c[1] - 1), min(w, c[1] + 2))
+        if self.blocked[rows, cols].all():
+            return (f"({x_m:.2f}, {y_m:.2f}) is inside an obstacle on the map (no cell within one step of it is "
+                    f"free for the {self.footprint_radius_m} m footprint): every goal would fail")
+        return ""
+
     def path_length_m(self, start: BasePose, goal_xy: tuple[float, float]) -> float | None:
         """Length of the shortest 8-connected grid path (octile metric), None when none exists.
 

@@ -31,6 +31,7 @@ def save_state(path: Path, sim: Simulator) -> None:
 
 def load_state(path: Path, sim: Simulator) -> bool:
     """Resume ``sim`` from ``path`` if it exists; a corrupt file is logged and ignored (the sim starts afresh)."""
+    start = sim.pose
     try:
         state = json.loads(path.read_text())
         sim.restore(state)
@@ -39,6 +40,13 @@ def load_state(path: Path, sim: Simulator) -> bool:
     except (OSError, ValueError) as exc:
         log.error("sim state unreadable, starting from the scenario start", extra=kv(path=str(path), error=str(exc)))
         return False
+    problem = sim.nav.start_problem(sim.pose.x_m, sim.pose.y_m)
+    if problem:
+        # Frame ids still continue (the graph refuses ids it has integrated); only the pose is not trusted.
+        log.error("saved pose is inside an obstacle, starting from the scenario start",
+                  extra=kv(path=str(path), reason=problem, next_frame_id=sim.next_frame_id))
+        sim.pose = start
+        return True
     log.info("sim state resumed", extra=kv(path=str(path), next_frame_id=sim.next_frame_id,
                                            x_m=round(sim.pose.x_m, 3), y_m=round(sim.pose.y_m, 3)))
     return True
@@ -113,6 +121,13 @@ def run(cfg: SimConfig) -> None:
             occupancy = world.occupancy_map(cfg.map_resolution_m)
         sim = Simulator(world, occupancy, tolerance_xy_m=cfg.tolerance_xy_m, tolerance_yaw_rad=cfg.tolerance_yaw_rad,
                         seed=cfg.seed, publish_segmentation=cfg.publish_segmentation)
+        start = world.start_pose
+        problem = sim.nav.start_problem(start.x_m, start.y_m)
+        if problem:
+            # The scene's own validation (rule "start") checks the footprint against its furniture; this checks the
+            # map the robot actually navigates on (computed, or a map file that may disagree with the scene).
+            source = f"map file {cfg.map_file}" if cfg.map_file else "the map computed from the scene"
+            raise ScenarioError(f"{scenario.path}: robot: start: the start pose {problem} ({source})")
         state_file = Path(cfg.state_dir) / STATE_FILE if cfg.state_dir else None
         if state_file is not None:
             load_state(state_file, sim)

@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.messages import BasePose, GoalResult
+from common.messages import BasePose, GoalResult, OccupancyMap
 from services.planner import synthetic as S
 from services.planner.config import PlannerConfig
 from services.planner.mission import Mission
 from services.planner.node import read_state, write_state
 from services.sim.core import Simulator
+from services.sim.motion import Navigator
 from services.sim.node import load_state as sim_load_state
 from services.sim.node import save_state as sim_save_state
 
@@ -94,6 +95,10 @@ class _Sim:
     def __init__(self) -> None:
         self.pose = BasePose(x_m=0.0, y_m=0.0, yaw_rad=0.0)
         self.next_frame_id = 0
+        grid = np.zeros((40, 40), dtype=np.int8)  # 4 x 4 m around the origin, a 1 m block at x, y in [0.5, 1.5]
+        grid[25:35, 25:35] = 100
+        self.nav = Navigator(OccupancyMap(resolution_m=0.1, origin_x_m=-2.0, origin_y_m=-2.0, grid=grid),
+                             footprint_radius_m=0.2)
 
     state = Simulator.state
     restore = Simulator.restore
@@ -119,3 +124,12 @@ def test_sim_ignores_a_bad_state_file(tmp_path: Path, bad: dict) -> None:
     sim = _Sim()
     assert not sim_load_state(path, sim)  # type: ignore[arg-type]
     assert sim.next_frame_id == 0 and sim.pose == BasePose(x_m=0.0, y_m=0.0, yaw_rad=0.0)
+
+
+def test_sim_does_not_resume_a_pose_inside_an_obstacle(tmp_path: Path) -> None:
+    path = tmp_path / "sim_state.json"
+    path.write_text(json.dumps({"x_m": 1.0, "y_m": 1.0, "yaw_rad": 0.5, "next_frame_id": 12}))
+    sim = _Sim()
+    assert sim_load_state(path, sim)  # type: ignore[arg-type]
+    assert sim.pose == BasePose(x_m=0.0, y_m=0.0, yaw_rad=0.0)  # back at the start ...
+    assert sim.next_frame_id == 12  # ... but frame ids continue: the graph refuses ids it has integrated

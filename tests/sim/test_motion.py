@@ -64,3 +64,24 @@ def test_tolerance_model_bounds_and_seed() -> None:
 def test_zero_tolerance_is_exact() -> None:
     nav = Navigator(room(), footprint_radius_m=0.2, tolerance_xy_m=0.0, tolerance_yaw_rad=0.0)
     assert nav.perturb(1.0, 2.0, 3.5) == BasePose(x_m=1.0, y_m=2.0, yaw_rad=3.5 - 2 * math.pi)
+
+
+def test_a_start_inside_an_obstacle_is_named_and_a_grazing_one_is_not() -> None:
+    g = np.zeros((40, 40), dtype=np.int8)
+    g[10:20, 10:20] = 100  # a 1 m block
+    nav = Navigator(OccupancyMap(resolution_m=0.1, origin_x_m=0.0, origin_y_m=0.0, grid=g), footprint_radius_m=0.2)
+    assert nav.start_problem(3.0, 3.0) == ""
+    assert nav.start_problem(2.15, 1.5) == ""  # its own cell is blocked (footprint touches the block): it can move
+    inside = nav.start_problem(1.5, 1.5)
+    assert "(1.50, 1.50) is inside an obstacle on the map" in inside
+    start = BasePose(x_m=1.5, y_m=1.5, yaw_rad=0.0)
+    assert "no collision-free path" in nav.move(start, 3.0, 3.0, 0.0).reason  # what every goal said before
+    assert "off the map" in nav.start_problem(1e308, 0.0)
+
+
+def test_a_goal_inside_an_obstacle_is_refused_with_the_reason() -> None:
+    nav = Navigator(room(), footprint_radius_m=0.2, tolerance_xy_m=0.0, tolerance_yaw_rad=0.0)
+    start = BasePose(x_m=1.0, y_m=2.0, yaw_rad=0.0)
+    out = nav.move(start, 2.0, 1.0, 0.0)  # on the wall
+    assert not out.reached and out.pose == start and out.path_length_m == 0.0
+    assert out.reason == "goal (2.00, 1.00) is inside an obstacle or within 0.2 m of one"

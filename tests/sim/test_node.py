@@ -97,3 +97,24 @@ def test_a_camera_larger_than_the_bus_limit_exits_2(bus: LoopbackBus) -> None:
         code = proc.stop()
     assert code == 2
     assert "the camera renders 160x120, larger than the bus limit 120x4096" in proc.log_text()
+
+
+def test_a_start_pose_inside_an_obstacle_of_the_map_exits_2(bus: LoopbackBus, tmp_path: Path) -> None:
+    """The scene is valid, but the map file the sim navigates on has furniture where the robot starts: refused at
+    load time, with the reason (before: accepted, and every goal failed with "no collision-free path")."""
+    from common.messages import OccupancyMap
+    from services.sim.mapio import save_ros_map
+
+    grid = np.zeros((80, 100), dtype=np.int8)  # the simple scene's 5 x 4 m room at 5 cm
+    grid[20:40, 40:60] = 100  # a 1 m block around its start pose (0.0, -0.6)
+    save_ros_map(OccupancyMap(resolution_m=0.05, origin_x_m=-2.5, origin_y_m=-2.0, grid=grid), tmp_path / "m.yaml")
+    proc = start_service("services.sim", env={**bus.env(), "SCOUT_SCENARIO": "simple", "SCOUT_WIDTH": "160",
+                                              "SCOUT_HEIGHT": "120", "SCOUT_MAP_FILE": str(tmp_path / "m.yaml")})
+    try:
+        assert wait_until(lambda: not proc.alive(), timeout_s=60)
+    finally:
+        code = proc.stop()
+    assert code == 2, proc.log_text()[-2000:]
+    text = proc.log_text()
+    assert "robot: start: the start pose (0.00, -0.60) is inside an obstacle on the map" in text
+    assert f"(map file {tmp_path / 'm.yaml'})" in text

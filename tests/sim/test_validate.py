@@ -73,6 +73,7 @@ def test_base_scene_is_valid(tmp_path: Path) -> None:
     (scene(objects=[*BASE["objects"][:2], {"name": "handle_a", "kind": "handle", "label": "handle", "part_of": "cab",
                                           "offset_m": [0.9, 0.5]}]), "handle_a", "part-mount"),
     (scene(robot={"footprint_radius_m": 0.25, "start": {"x_m": -2.2, "y_m": 0.0}}), "robot", "start"),
+    (scene(robot={"footprint_radius_m": 0.25, "start": {"x_m": 0.0, "y_m": 1.75}}), "robot", "start"),  # in the shelf
     (scene(room={"size_m": [5.0, 4.0], "walls": [{"from_m": [-1.5, -2.0], "to_m": [-1.5, 2.0]}]}), "robot", "start"),
     (scene(room={"size_m": [5.0, 4.0], "walls": [{"from_m": [0.5, -2.0], "to_m": [0.5, 2.0],
                                                   "doors": [{"center_m": 1.0, "width_m": 0.9}]}]}), "shelf", "walls"),
