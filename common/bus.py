@@ -458,7 +458,9 @@ class Node:
         if self._handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, self._on_signal)
-        self._session = open_session(self.bus, stop=self.stopping)
+        # A service's own stop ends a wait for the router (service_main exits 0 on ServiceStopped); a caller that
+        # handles signals itself (the launcher) keeps the plain timeout and its ConnectionError.
+        self._session = open_session(self.bus, stop=self.stopping if self._handle_signals else None)
         try:
             self._entities.append(self.session.liveliness().declare_token(K.alive_key(self.bus.robot, self.service)))
             self._entities.append(self.session.declare_queryable(K.diag_key(self.bus.robot, self.service),
@@ -531,6 +533,7 @@ class Node:
         msgpack headers before the decoder allocates anything."""
         limit = self.limits.get(key)
         size = len(payload)
+        self.count("rx_bytes", size)  # common.memory.RX_BYTES: drives the heap trimmer under unbroken traffic
         if size > max_bytes:
             self.reject(key, f"payload of {size} bytes exceeds the {max_bytes}-byte limit")
             return None

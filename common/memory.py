@@ -8,7 +8,8 @@ threads, and glibc keeps the freed fragments in those threads' arenas instead of
 them: the same subscriber went from 251 MiB back to 25 MiB.
 
 ``HeapTrimmer`` calls ``malloc_trim(0)`` once a service has been quiet for ``idle_s`` after receiving anything, so
-it costs nothing while traffic flows and runs once per burst (a few milliseconds); ``node_trimmer`` also fixes
+it costs little while traffic flows and runs once per burst (a few milliseconds), and, under traffic that never
+pauses, after every 64 MiB received (at most every 5 s); ``node_trimmer`` also fixes
 glibc's mmap threshold (``fix_mmap_threshold``), without which the Python copies of 10-32 MiB payloads stayed in
 the heap (measured, four bursts of 10+50+100+202 MiB frames and a 100 MiB goal: trimming alone left perception
 +20..36 MiB and the graph +2..55 MiB over baseline; with the fixed threshold +1 MiB and +20 MiB, flat over the
@@ -35,6 +36,10 @@ M_MMAP_THRESHOLD = -3  # glibc mallopt parameter (malloc.h)
 #: such block is freed, up to 32 MiB: after a rejected 202 MiB payload, the copies of later 10-32 MiB payloads landed
 #: in the heap and stayed there. Fixed at 4 MiB a 640x480 frame (2.15 MB) and its arrays still come from the heap.
 MMAP_THRESHOLD_BYTES = 4 * 1024 * 1024
+#: Under traffic that never pauses, trim after this many bytes received (counted before size checks, so rejected
+#: payloads count), at most once per BUSY_TRIM_PERIOD_S: a 640x480 stream at 30 Hz trims every 5 s, at a few ms each.
+BUSY_TRIM_BYTES = 64 * 1024 * 1024
+BUSY_TRIM_PERIOD_S = 5.0
 
 
 def _load_malloc_trim() -> Callable[[int], int] | None:
@@ -88,9 +93,16 @@ class HeapTrimmer:
 
     def __init__(self, activity: Callable[[], int], *, idle_s: float = 1.0,
                  clock: Callable[[], float] = time.monotonic, trim: Callable[[], bool] = trim_heap,
-                 on_trim: Callable[[], None] = lambda: None) -> None:
+                 on_trim: Callable[[], None] = lambda: None, received_bytes: Callable[[], int] | None = None,
+                 busy_bytes: int = BUSY_TRIM_BYTES, busy_period_s: float = BUSY_TRIM_PERIOD_S) -> None:
         self.activity = activity
         self.idle_s = idle_s
+        # Traffic that never pauses for idle_s (a camera streaming, a peer sending junk every 50 ms) would keep a
+        # burst's buffers forever: trim also after every busy_bytes received, at most once per busy_period_s.
+        self.received_bytes = received_bytes
+        self.busy_bytes, self.busy_period_s = busy_bytes, busy_period_s
+        self._bytes_at_trim = received_bytes() if received_bytes is not None else 0
+        self._last_trim_s = clock()
         self.clock = clock
         self.trim = trim
         self.on_trim = on_trim  # called after each trim (a node counts it, so tests can wait for it)
@@ -105,10 +117,22 @@ class HeapTrimmer:
         seen = self.activity()
         if seen != self._seen:
             self._seen, self._last_change_s, self._dirty = seen, now, True
+            if not self._busy_due(now):
+                return
+        elif not self._dirty or now - self._last_change_s < self.idle_s:
             return
-        if not self._dirty or now - self._last_change_s < self.idle_s:
-            return
+        self._trim_now(now)
+
+    def _busy_due(self, now: float) -> bool:
+        if self.received_bytes is None or now - self._last_trim_s < self.busy_period_s:
+            return False
+        return self.received_bytes() - self._bytes_at_trim >= self.busy_bytes
+
+    def _trim_now(self, now: float) -> None:
         self._dirty = False
+        self._last_trim_s = now
+        if self.received_bytes is not None:
+            self._bytes_at_trim = self.received_bytes()
         before = rss_mib()
         if not self.trim():
             return
@@ -121,6 +145,10 @@ class HeapTrimmer:
             if released >= 16.0:  # worth a line: a burst left this much behind
                 log.info("heap trimmed after a burst of traffic",
                          extra=kv(rss_before_mib=round(before, 1), rss_after_mib=round(after, 1)))
+
+
+#: The ``common.bus.Node`` counter of payload bytes received on any key (not an ``rx.`` counter: not activity).
+RX_BYTES = "rx_bytes"
 
 
 def rx_activity(counters: Callable[[], dict[str, int]]) -> Callable[[], int]:
@@ -153,4 +181,5 @@ def node_trimmer(node: _Counting, *, idle_s: float = 1.0) -> HeapTrimmer:
     diag counters do not count as traffic); call its ``tick`` from ``node.spin``."""
     fix_mmap_threshold()
     return HeapTrimmer(rx_activity(lambda: node.stats().counters), idle_s=idle_s,
-                       on_trim=lambda: node.count("memory.trims"))
+                       on_trim=lambda: node.count("memory.trims"),
+                       received_bytes=lambda: node.stats().counters.get(RX_BYTES, 0))

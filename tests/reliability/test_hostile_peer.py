@@ -521,3 +521,30 @@ def test_heap_trimmer_trims_once_per_burst_after_a_quiet_period() -> None:
     now[0] = 9.0
     trimmer.tick()
     assert trims == [3.4] and trimmer.trims == 1  # once, 1 s after the burst, not again while idle
+
+
+def test_heap_trimmer_also_trims_under_traffic_that_never_pauses() -> None:
+    """A peer sending junk every 50 ms (or a camera streaming) never leaves a service idle for a second: a burst's
+    buffers are still given back after every 64 MiB received, at most once per 5 s (issue 16 soak)."""
+    from common.memory import HeapTrimmer
+
+    now, received, nbytes, trims = [0.0], [0], [0], []
+
+    def fake_trim() -> bool:
+        trims.append(round(now[0], 2))
+        return True
+
+    trimmer = HeapTrimmer(lambda: received[0], idle_s=1.0, clock=lambda: now[0], trim=fake_trim,
+                          received_bytes=lambda: nbytes[0], busy_bytes=64 << 20, busy_period_s=5.0)
+    for step in range(1, 400):  # 20 s of a message every 50 ms; a 64 MiB payload at 2 s and two more at 6 s
+        now[0] = step * 0.05
+        received[0] += 1
+        nbytes[0] += 1000 + (64 << 20 if step in (40, 120, 121) else 0)
+        trimmer.tick()
+    assert trims == [5.0, 10.0]  # not within 5 s of the start or of a trim; once for the two at 6 s
+    without = HeapTrimmer(lambda: received[0], idle_s=1.0, clock=lambda: now[0], trim=fake_trim)
+    for step in range(400, 800):
+        now[0] = step * 0.05
+        received[0] += 1
+        without.tick()
+    assert trims == [5.0, 10.0]  # the idle rule alone never fires under unbroken traffic
