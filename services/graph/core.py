@@ -307,6 +307,7 @@ class Psgg:
         self.frames_integrated = 0
         self.last_frame_id = -1
         self.integrated_frame_ids: set[int] = set()
+        self._edge_node_ids: set[int] = set()  # the nodes the current edges were computed over
 
     # -- vocabulary ---------------------------------------------------------------------------------------------
     def tau_for(self, vocab: Vocab) -> float:
@@ -397,8 +398,10 @@ class Psgg:
 
         if self.p.merge_enabled:
             report.merged = self.merge_duplicates(list(frame_obs))
-        # a merge grew the kept node's box: it is touched too (the removed one's box lies inside it)
-        self.refresh_edges(list(frame_obs) + [keep for keep, _ in report.merged])
+        # a merge grew the kept node's box: it is touched too (the removed one's box lies inside it); a node that
+        # fell below the existence threshold may have stood between two others anywhere: then all edges are redone
+        hidden_now = any(i in self.nodes and not self.is_visible(self.nodes[i]) for i in self._edge_node_ids)
+        self.refresh_edges(None if hidden_now else list(frame_obs) + [keep for keep, _ in report.merged])
         self.frames_integrated += 1
         self.last_frame_id = frame_id
         self.integrated_frame_ids.add(frame_id)
@@ -605,9 +608,11 @@ class Psgg:
 
     # -- edges --------------------------------------------------------------------------------------------------
     def refresh_edges(self, touched: list[int] | None = None) -> None:
-        """Recompute E_t from the updated boxes (rules in ``services/graph/edges.py``). With ``touched`` (node ids
-        changed this frame), only edges within ``dirty_radius_m`` of them are recomputed; None recomputes all."""
-        nodes = list(self.nodes.values())
+        """Recompute E_t from the updated boxes (rules in ``services/graph/edges.py``) of the published nodes (a node
+        below the existence threshold neither has edges nor blocks them). With ``touched`` (node ids changed this
+        frame), only edges within ``dirty_radius_m`` of them are recomputed; None recomputes all."""
+        nodes = [n for n in self.nodes.values() if self.is_visible(n)]
+        self._edge_node_ids = {n.node_id for n in nodes}
         if not nodes:
             self.edges = []
             return
@@ -666,6 +671,7 @@ class Psgg:
                 concentration=concentration, epistemic=epistemic, aleatoric=aleatoric, ambiguous=ambiguous,
             ))
         edges = [GraphEdge(source=s, target=t, relation=r) for s, t, r in self.edges if s in shown and t in shown]
+        # (edges are computed over the published nodes only; the filter covers a node hidden since)
         return SceneGraph(version=version, frame_id=frame_id, stamp_s=stamp_s, labels=labels, nodes=nodes,
                           edges=edges, frames_integrated=self.frames_integrated, belief_model=self.p.belief,
                           evidence_per_view=self.p.evidence_per_view if self.dirichlet else 0.0,

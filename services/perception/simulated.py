@@ -21,16 +21,17 @@ Errors (``errors``):
 - ``independent``: every draw is seeded by (seed, frame_id, object_id): errors are independent per view, which is
   exactly the naive-Bayes assumption of the paper's update (planner studies with it are too easy).
 - ``correlated`` (default): errors persist the way real perception's do. Each object has one persistent confuser
-  c'_o (drawn once, seeded by the object's identity); a view's draws mix a part shared by every view from the same
-  viewpoint cell (bearing sector of VIEW_CELL_RAD around the object, range octave) with weight RHO and a
-  per-frame part; the wrong share (1 - alpha) of the signal goes to c'_o with weight PERSIST and to the cell's
-  own confuser otherwise:
+  c'_o and a persistent bias beta_o = PERSIST u_o (u_o ~ U(0, 1)), both drawn once, seeded by the object's
+  identity: how much the object looks like c'_o from anywhere. A view's draws mix a part shared by every view from
+  the same viewpoint cell (bearing sector of VIEW_CELL_RAD around the object, range octave) with weight RHO and a
+  per-frame part:
       u     = RHO u_cell + (1 - RHO) u_frame,      xi = normalize(sqrt(RHO) xi_cell + sqrt(1 - RHO) xi_frame)
-      alpha = s + (1 - s) u
-      f_vis = normalize(g_s (alpha e_true + (1 - alpha)(PERSIST e_c'_o + (1 - PERSIST) e_c'_cell)) + eta xi)
-  so repeated views from one place repeat their error, and even distant views lean to the same wrong label.
-  RHO, PERSIST and ETA_0 are fitted so that per-view top-1 and the concentration of each object's errors on one
-  label match what ``embedded`` measures on the training scenes (bench/fit_sensor.py).
+      alpha = s + (1 - s) u,    e_view = alpha e_true + (1 - alpha) e_c'_cell
+      f_vis = normalize(g_s ((1 - beta_o) e_view + beta_o e_c'_o) + eta xi)
+  so repeated views from one place repeat their error, and an object with a large beta_o is seen as c'_o from
+  everywhere. RHO, PERSIST and ETA_0 are fitted so that per-view top-1, the concentration of each object's errors on
+  one label and their persistence across nearby views match what ``embedded`` measures on the training scenes
+  (bench/fit_sensor.py).
 The noise floor ETA_0 keeps even a perfect view (s = 1) from being the true label's embedding itself: with the
 calibrated tau (temperature scaling, bench/perception.py --calibrate) such a view gives q(true) about 0.9, not 1,
 and is wrong now and then with a small margin, as a real detector is; before this floor (ETA_0 = 0, g_s = 1) every
@@ -63,8 +64,12 @@ S_FLOOR = 0.1  # signal weight at s = 0
 ERROR_MODES = ("correlated", "independent")
 VIEW_CELL_RAD = math.pi / 8  # viewpoint cells: 22.5 degree bearing sectors around the object ...
 RANGE_CELL = math.log(2.0)  # ... and range octaves
-RHO = 0.6  # share of a view's randomness that its viewpoint cell shares (bench/fit_sensor.py)
-PERSIST = 0.6  # share of the wrong signal that goes to the object's persistent confuser (bench/fit_sensor.py)
+# Correlated mode, fitted to embedded on 8 train scenes x 16 views (bench/fit_sensor.py, docs/data/
+# fit_sensor_train.txt): embedded top-1 0.39, error concentration 0.65, persistence 0.22; this sensor 0.38, 0.52,
+# 0.14 (the best grid point lies on the grid's edge: real errors are more persistent still).
+RHO = 0.9  # share of a view's randomness that its viewpoint cell shares
+PERSIST = 1.0  # largest persistent bias of an object towards its confuser
+ETA_0_CORRELATED = 1.5  # the noise floor of the correlated mode
 
 
 def sensor_quality(*, visible_fraction: float, area_px: float, view_angle_rad: float, flatness: float) -> float:
@@ -109,7 +114,7 @@ class SimulatedSensor:
         if errors not in ERROR_MODES:
             raise ValueError(f"errors must be one of {list(ERROR_MODES)}, got {errors!r}")
         self.errors = errors
-        self.eta_0 = ETA_0 if eta_0 is None else eta_0
+        self.eta_0 = eta_0 if eta_0 is not None else ETA_0_CORRELATED if errors == "correlated" else ETA_0
         self.rho = rho
         self.persist = persist
         self.encoder = encoder
@@ -213,19 +218,21 @@ class SimulatedSensor:
         u = self.rho * r_cell.uniform() + (1.0 - self.rho) * r_frame.uniform()
         alpha = s + (1.0 - s) * u
         others = sorted((lab, j) for j, lab in enumerate(labels) if lab != true_label)
+        beta = self.persist * r_obj.uniform()
         if others:
             idx = [j for _, j in others]
             logits = KAPPA * (label_emb[idx] @ e_true)
             p = np.exp(logits - logits.max())
             p /= p.sum()
-            e_conf = (self.persist * label_emb[idx[r_obj.choice(len(idx), p=p)]]
-                      + (1.0 - self.persist) * label_emb[idx[r_cell.choice(len(idx), p=p)]])
+            e_persist = label_emb[idx[r_obj.choice(len(idx), p=p)]]
+            e_cell = label_emb[idx[r_cell.choice(len(idx), p=p)]]
         else:
-            e_conf = e_true
+            e_persist = e_cell = e_true
         xi = (math.sqrt(self.rho) * r_cell.standard_normal(self.dim)
               + math.sqrt(1.0 - self.rho) * r_frame.standard_normal(self.dim)) / math.sqrt(self.dim)
         g = S_FLOOR + (1.0 - S_FLOOR) * s
-        return l2_normalize(g * (alpha * e_true + (1.0 - alpha) * e_conf) + (self.eta_0 + ETA * (1.0 - s)) * xi)
+        e_view = alpha * e_true + (1.0 - alpha) * e_cell
+        return l2_normalize(g * ((1.0 - beta) * e_view + beta * e_persist) + (self.eta_0 + ETA * (1.0 - s)) * xi)
 
 
 def viewpoint_cell(obj: GroundTruthObject, T_world_cam: np.ndarray) -> tuple[int, int]:

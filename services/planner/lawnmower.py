@@ -11,7 +11,7 @@ The sweep is built to the observation budget, so that SCOUT and the lawnmower sp
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -21,13 +21,15 @@ from services.planner.grid import PlanningGrid, TravelField
 AUTO_MAX_SPACING_M = 3.0
 
 
-def sweep_positions(grid: PlanningGrid, travel: TravelField, spacing_m: float) -> np.ndarray:
+def sweep_positions(grid: PlanningGrid, travel: TravelField, spacing_m: float,
+                    fits: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
     """Serpentine order of the reachable traversable lattice points with the given spacing, (P, 2) world xy.
 
     The pitch is ``spacing_m`` rounded to whole planning cells (at least one cell). The lattice is centred on the
     bounding box of the reachable traversable cells: anchored at the map's corner instead, a lattice can lose its
     last row or column to the far wall and leave a strip of the room unswept. Rows run along +x, the first row
-    (lowest y) left to right, the next right to left, and so on.
+    (lowest y) left to right, the next right to left, and so on. ``fits`` (world xy -> bool) drops positions the
+    simulator would refuse (its footprint test at the map's resolution), as for SCOUT's candidates.
     """
     step = max(1, round(spacing_m / grid.resolution_m))
     reachable = grid.traversable & np.isfinite(travel.dist_m)
@@ -44,7 +46,8 @@ def sweep_positions(grid: PlanningGrid, travel: TravelField, spacing_m: float) -
     keep = reachable[rr, cc]
     if not keep.any():
         return np.zeros((0, 2))
-    return grid.center_of(np.stack([rr[keep], cc[keep]], axis=-1))
+    xy = grid.center_of(np.stack([rr[keep], cc[keep]], axis=-1))
+    return xy if fits is None else xy[fits(xy)]
 
 
 def sweep_viewpoints(positions_xy: np.ndarray, headings: int | Sequence[int] | np.ndarray) -> np.ndarray:
@@ -88,7 +91,8 @@ def spread_counts(total: int, n: int) -> np.ndarray:
 
 
 def plan_sweep(grid: PlanningGrid, travel: TravelField, *, budget: int, headings: int,
-               spacing_m: float = 0.0) -> tuple[np.ndarray, float]:
+               spacing_m: float = 0.0, fits: Callable[[np.ndarray], np.ndarray] | None = None
+               ) -> tuple[np.ndarray, float]:
     """The sweep's viewpoints, exactly ``budget`` of them when any lattice point is reachable, and the spacing used.
 
     ``spacing_m = 0`` (automatic): the sweep needs ``P = ceil(budget / headings)`` positions. Lattice pitches are
@@ -113,7 +117,7 @@ def plan_sweep(grid: PlanningGrid, travel: TravelField, *, budget: int, headings
     """
     empty = np.zeros((0, 3))
     if spacing_m > 0:
-        positions = sweep_positions(grid, travel, spacing_m)
+        positions = sweep_positions(grid, travel, spacing_m, fits)
         if budget < 1 or len(positions) == 0:
             return empty, spacing_m
         if len(positions) * headings >= budget:
@@ -126,7 +130,7 @@ def plan_sweep(grid: PlanningGrid, travel: TravelField, *, budget: int, headings
     # Coarse to fine: the first lattice that reaches `need` has the smallest surplus to drop; otherwise the
     # largest lattice seen is padded with headings.
     for step in range(max(1, round(AUTO_MAX_SPACING_M / grid.resolution_m)), 0, -1):
-        positions = sweep_positions(grid, travel, step * grid.resolution_m)
+        positions = sweep_positions(grid, travel, step * grid.resolution_m, fits)
         if len(positions) >= need:
             chosen, chosen_step = positions[even_indices(len(positions), need)], step
             break

@@ -126,7 +126,8 @@ class Mission:
         if self.method == "lawnmower":
             self.sweep, self.sweep_spacing_m = plan_sweep(self.grid, travel, budget=self.max_steps,
                                                           headings=self.cfg.lawnmower_headings,
-                                                          spacing_m=self.cfg.lawnmower_spacing_m)
+                                                          spacing_m=self.cfg.lawnmower_spacing_m,
+                                                          fits=self.planner.base_fits)
             self._sweep_index = 0
             self.event(f"lawnmower sweep of {len(self.sweep)} viewpoints at {self.sweep_spacing_m:.2f} m spacing")
 

@@ -333,14 +333,20 @@ class UGTPlanner:
             bad = np.asarray(memory.unreachable_xy, dtype=float)
             d = np.linalg.norm(cands.xy[:, None, :] - bad[None, :, :], axis=2).min(axis=1)
             ok &= d > self.cfg.unreachable_radius_m
-        if self.occupancy is not None and self._blocked is not None:
-            ok &= base_fits(self.occupancy, self._blocked, cands.xy)
+        ok &= self.base_fits(cands.xy)
         if memory.looked_from and self.cfg.avoid_repeated_poses:
             ok &= ~self.repeats_a_pose(cands, memory.looked_from)
         cands = cands.select(ok)
         s_travel = travel.at(self.grid, cands.xy)
         reach = np.isfinite(s_travel)
         return cands.select(reach), s_travel[reach]
+
+    def base_fits(self, xy: np.ndarray) -> np.ndarray:
+        """Whether the simulator's footprint test accepts a base at world points (…, 2) (all True when the check is
+        off or no map was given)."""
+        if self.occupancy is None or self._blocked is None:
+            return np.ones(np.asarray(xy).shape[:-1], dtype=bool)
+        return base_fits(self.occupancy, self._blocked, xy)
 
     def repeats_a_pose(self, cands: Candidates, poses: list[tuple[float, float, float]]) -> np.ndarray:
         """Candidates within the repeat tolerance (position and heading) of a pose the robot already looked from:

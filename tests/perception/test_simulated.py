@@ -40,7 +40,7 @@ def test_view_geometry_of_a_flat_box() -> None:
 
 @pytest.fixture(scope="module")
 def sensor(encoder) -> SimulatedSensor:  # type: ignore[no-untyped-def]
-    return SimulatedSensor(encoder=encoder, seed=7)
+    return SimulatedSensor(encoder=encoder, seed=7, errors="independent")
 
 
 LABELS = ["mug", "cup", "clock", "stapler", "cereal box"]
@@ -82,7 +82,7 @@ def test_evidence_is_seeded(sensor: SimulatedSensor, encoder) -> None:  # type: 
     a = sensor.evidence(frame_id=1, **kw)
     assert np.array_equal(a, sensor.evidence(frame_id=1, **kw))
     assert not np.allclose(a, sensor.evidence(frame_id=2, **kw))
-    other = SimulatedSensor(encoder=encoder, seed=8)
+    other = SimulatedSensor(encoder=encoder, seed=8, errors="independent")
     assert not np.allclose(a, other.evidence(frame_id=1, **kw))
 
 
@@ -108,3 +108,32 @@ def test_weaker_evidence_is_flatter(sensor: SimulatedSensor) -> None:
                                                      frame_id=f, object_id=2)) for f in range(50)])
     # s = 0.95: g_s (alpha ~ 1) against noise ETA_0 + ETA 0.05 = 2.65 -> cos ~ 0.35; s = 0.2: 0.28 vs 4.9 -> < 0.15
     assert cos_hi > 0.3 > 0.15 > cos_lo
+
+
+def _labels_seen(sensor: SimulatedSensor, *, object_id: int, cells: list[tuple[int, int]], frames: int,
+                 quality: float) -> list[int]:
+    emb = sensor.embed_text(LABELS)
+    out = []
+    for fid in range(frames):
+        cell = cells[fid % len(cells)]
+        f = sensor.correlated_evidence(true_label="mug", labels=LABELS, label_emb=emb, quality=quality,
+                                       frame_id=fid, object_id=object_id, cell=cell)
+        out.append(int(np.argmax(emb @ f)))
+    return out
+
+
+def _agreement(sensor: SimulatedSensor) -> float:
+    """Mean share of twelve views of one viewpoint cell that name the cell's most frequent label (40 objects)."""
+    shares = []
+    for oid in range(40):
+        seen = _labels_seen(sensor, object_id=oid, cells=[(3, 0)], frames=12, quality=0.3)
+        shares.append(max(seen.count(c) for c in set(seen)) / len(seen))
+    return float(np.mean(shares))
+
+
+def test_correlated_errors_repeat_from_one_viewpoint(encoder) -> None:  # type: ignore[no-untyped-def]
+    # 0.84 with the fitted RHO/PERSIST; 0.49 with the correlation turned off (rho = persist = 0)
+    assert _agreement(SimulatedSensor(encoder=encoder, seed=7, errors="correlated")) > 0.75
+    assert _agreement(SimulatedSensor(encoder=encoder, seed=7, errors="correlated", rho=0.0, persist=0.0)) < 0.6
+    with pytest.raises(ValueError, match="errors"):
+        SimulatedSensor(encoder=encoder, errors="sometimes")
