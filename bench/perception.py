@@ -247,9 +247,6 @@ VARIANTS = {  # name -> ConSEEmbedder options (label-method comparison, --labels
     "prior": {"visual_calibration": "prior"},
     "prompts+mean": {"prompt_templates": True, "visual_calibration": "mean"},
     "prompts+prior": {"prompt_templates": True, "visual_calibration": "prior"},
-    "cslsvis": {"csls_visual": True},
-    "mean+cslsvis": {"visual_calibration": "mean", "csls_visual": True},
-    "mean+cslsvis w=1": {"visual_calibration": "mean", "csls_visual": True, "w": 1.0},
     "baseline w=1": {"w": 1.0},
     "prompts w=1": {"prompt_templates": True, "w": 1.0},
     "mean w=1": {"visual_calibration": "mean", "w": 1.0},
@@ -380,6 +377,330 @@ def label_report(args: argparse.Namespace) -> None:
     print(json.dumps(out))
 
 
+# ---------------------------------------------------------------------------------------------------------------
+# Cached frames (--render-frames) and the label benchmark on them (--eval-frames, --fit-embedded)
+
+
+def render_frames(args: argparse.Namespace) -> None:
+    """Render ``--views`` seeded random views (the ``--calibrate`` sampler, seed + 1000 scene index) of every scene
+    into one npz per scene under ``--render-frames`` (RGB, depth, segmentation, pose, intrinsics, ground-truth
+    labels and kinds, vocabulary): the label benchmarks then run without the simulator."""
+    out = Path(args.render_frames)
+    out.mkdir(parents=True, exist_ok=True)
+    for si, scene in enumerate(args.scenes.split(",")):
+        scen = load_scenario(scene)
+        world = World.from_scenario(scen)
+        try:
+            gt = world.ground_truth()
+            meta = {"scene": scene, "vocabulary": list(scen.vocabulary), "seed": args.seed + 1000 * si,
+                    "objects": {str(o.object_id): [o.label, o.kind] for o in gt.objects}}
+            rs = [world.render(world.camera_pose_for(pose))
+                  for pose in random_viewpoints(world, args.views, seed=args.seed + 1000 * si)]
+        finally:
+            world.close()
+        k = rs[0].intrinsics
+        np.savez_compressed(out / f"{si:02d}-{Path(scene).stem}.npz", rgb=np.stack([r.rgb for r in rs]),
+                            depth=np.stack([r.depth for r in rs]),
+                            seg=np.stack([r.segmentation for r in rs]).astype(np.int16),
+                            T=np.stack([r.T_world_cam for r in rs]),
+                            K=np.array([k.width, k.height, k.fx, k.fy, k.cx, k.cy], np.float64),
+                            meta=np.array(json.dumps(meta)))
+        print(f"{scene}: {len(rs)} views -> {out}", flush=True)
+
+
+def cached_scenes(dirs: str):  # type: ignore[no-untyped-def]
+    """Yield (meta, frames, segmentations) per cached scene file of the comma-separated folders."""
+    from common.geometry import PinholeIntrinsics
+
+    for d in dirs.split(","):
+        for f in sorted(Path(d).glob("*.npz")):
+            with np.load(f, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                w, h, fx, fy, cx, cy = z["K"].tolist()
+                k = PinholeIntrinsics(width=int(w), height=int(h), fx=fx, fy=fy, cx=cx, cy=cy)
+                frames = [Frame(frame_id=i, goal_id=0, stamp_s=float(i), T_world_cam=z["T"][i], intrinsics=k,
+                                rgb=z["rgb"][i], depth=z["depth"][i], segmentation=z["seg"][i].astype(np.int32))
+                          for i in range(len(z["T"]))]
+            yield meta, frames
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """``--set key=value`` pairs as PerceptionConfig keyword arguments (JSON values, else strings)."""
+    out: dict = {}
+    for item in items or []:
+        key, _, val = item.partition("=")
+        try:
+            out[key] = json.loads(val)
+        except json.JSONDecodeError:
+            out[key] = val
+    return out
+
+
+#: --synonyms: each scene label replaced by a common synonym (a person's word for the same thing), and distractors
+SYNONYMS = {
+    "banana": "plantain", "book": "novel", "bottle": "flask", "bowl": "dish", "box": "carton", "cabinet": "cupboard",
+    "can": "tin", "candle": "taper", "canister": "tin container", "cereal box": "breakfast cereal packet",
+    "clock": "timepiece", "container": "bin", "glasses case": "spectacle case", "handle": "grip", "keyboard":
+    "computer keyboard", "knob": "door knob", "lamp": "light", "laptop": "notebook computer", "mug": "coffee cup",
+    "pen": "ballpoint", "phone": "mobile phone", "plate": "dinner plate", "potted plant": "houseplant",
+    "remote control": "remote", "scissors": "shears", "shelf": "bookcase", "stapler": "paper stapler", "table":
+    "desk", "toothbrush": "tooth brush", "toy": "teddy bear", "tray": "serving tray", "vase": "flower pot",
+}
+SYNONYM_DISTRACTORS = ("hammer", "sock", "wallet", "umbrella", "helmet", "guitar", "pillow", "kettle", "shoe",
+                       "backpack", "towel", "glove", "spoon", "fork", "hat", "wrench", "comb", "candle holder",
+                       "speaker", "sponge")
+
+
+def synonym_vocabulary(vocab: list[str]) -> list[str]:
+    """The scene vocabulary with every label replaced by its SYNONYMS entry, plus the 20 distractors (in the order
+    labels first, so index i still names label i)."""
+    out = [SYNONYMS.get(v, v) for v in vocab]
+    return out + [d for d in SYNONYM_DISTRACTORS if d not in out]
+
+
+def eval_frames(args: argparse.Namespace) -> dict:
+    """The embedded backend (current config plus ``--set`` overrides) on cached frames: object top-1 on matched
+    instances (greedy mask IoU >= 0.5), the share of the errors each label absorbs, furniture top-1, precision, ms
+    per frame; with ``--collect`` also every prediction's fused ConSE inputs for ``--fit-embedded``."""
+    encoder = MiniLMEncoder()
+    overrides = parse_overrides(args.set)
+    c: dict = defaultdict(int)
+    absorbed: dict[str, int] = defaultdict(int)
+    ms: list[float] = []
+    collected: dict[str, list] = defaultdict(list)
+    for si, (meta, frames) in enumerate(cached_scenes(args.eval_frames)):
+        vocab = meta["vocabulary"]
+        if args.synonyms:
+            vocab = synonym_vocabulary(vocab)
+        objs = {int(k): v for k, v in meta["objects"].items()}
+        p = build_perceiver(PerceptionConfig(backend=args.backends.split(",")[0], vocabulary=vocab, **overrides),
+                            encoder=encoder)
+        if hasattr(p.detector, "set_ground_truth"):
+            raise SystemExit("--eval-frames runs the embedded or openvocab backend (no ground truth in the cache)")
+        for frame in frames:
+            seg = frame.segmentation
+            assert seg is not None
+            present = [int(i) for i in np.unique(seg) if i >= 0]
+            t0 = time.perf_counter()
+            obs = p.process(frame)
+            ms.append(1000 * (time.perf_counter() - t0))
+            masks = full_masks(obs, seg.shape)
+            mt = match(masks, seg, present)
+            c["pred"] += len(masks)
+            c["pred_matched"] += len(mt)
+            for i, o in enumerate(obs.observations):
+                if args.collect and hasattr(p.embedder, "last_inputs"):
+                    collected["f"].append(p.embedder.last_inputs[i])  # type: ignore[attr-defined]
+                    if args.save_collected:
+                        probs, per = p.embedder.last_probs  # type: ignore[attr-defined]
+                        collected["p1"].append(probs[per * i].astype(np.float16))
+                        collected["p2"].append(probs[per * i + per - 1].astype(np.float16))
+                        ssd = p.embedder.last_ssd  # type: ignore[attr-defined]
+                        if ssd is not None:
+                            collected["ssd"].append(ssd[i])
+                    y, is_obj = -1, 0
+                    if i in mt:
+                        label, kind = objs[mt[i][0]]
+                        y = meta["vocabulary"].index(label) if label in meta["vocabulary"] else -1
+                        is_obj = int(kind == "object")
+                    collected["y"].append(y)
+                    collected["obj"].append(is_obj)
+                    collected["scene"].append(si)
+                if i not in mt:
+                    continue
+                label, kind = objs[mt[i][0]]
+                if label not in meta["vocabulary"]:
+                    continue
+                want = vocab[meta["vocabulary"].index(label)]
+                got = vocab[int(np.argmax(o.label_scores))]
+                pre = "label" if kind == "object" else "furniture_label"
+                c[f"{pre}_total"] += 1
+                c[f"{pre}_correct"] += int(got == want)
+                if kind == "object" and got != want:
+                    absorbed[got] += 1
+        if args.collect:
+            collected["vocab"].append(vocab)
+        print(f"{meta['scene']}: {c['label_correct']}/{c['label_total']} objects right so far, "
+              f"median {np.median(ms):.0f} ms", flush=True)
+    errors = max(1, c["label_total"] - c["label_correct"])
+    hubs = sorted(absorbed.items(), key=lambda kv: -kv[1])
+    res = {"frames": args.eval_frames, "set": overrides, "synonyms": args.synonyms,
+           "top1_objects": c["label_correct"] / max(1, c["label_total"]), "objects": c["label_total"],
+           "top1_furniture": c["furniture_label_correct"] / max(1, c["furniture_label_total"]),
+           "furniture": c["furniture_label_total"], "precision": c["pred_matched"] / max(1, c["pred"]),
+           "predictions": c["pred"], "max_error_share": hubs[0][1] / errors if hubs else 0.0,
+           "hubs": [(k, v, round(v / errors, 3)) for k, v in hubs[:5]], "median_ms": float(np.median(ms)),
+           "n_frames": len(ms)}
+    if args.collect:
+        res["_collected"] = collected
+    return res
+
+
+def fit_embedded(args: argparse.Namespace) -> None:
+    """Fit the embedded backend on cached TRAIN frames (``--fit-embedded DIRS``): its proposals' fused ConSE
+    vectors (every prediction, labelled or not) become ``assets/embedded_label_prior.npz`` (the prior
+    adjustment's unlabelled set), the ImageNet-name table ``assets/imagenet_names_minilm.npz`` is written, and
+    tau is fitted by temperature scaling with the prior adjustment b(tau) of each scene vocabulary recomputed for
+    every tau (objects and furniture matched with IoU >= 0.5). Prints the fit; ends with one line of JSON."""
+    from scipy.optimize import minimize_scalar
+
+    from services.perception.calibration import prior_adjustment, temperature_nll
+    from services.perception.embedded import LABEL_PRIOR_PATH, NAMES_CACHE_PATH
+
+    args.eval_frames = args.fit_embedded
+    args.collect = True
+    overrides = parse_overrides(args.set)
+    args.set = [*args.set, "prior_adjust=false"]
+    res = eval_frames(args)
+    col = res.pop("_collected")
+    F = np.array(col["f"], np.float32)
+    if args.save_collected:
+        np.savez_compressed(args.save_collected, f=F, p1=np.array(col["p1"]), p2=np.array(col["p2"]),
+                            ssd=np.array(col["ssd"], np.float32),
+                            y=np.array(col["y"]), obj=np.array(col["obj"]), scene=np.array(col["scene"]),
+                            vocab=np.array(json.dumps(col["vocab"])))
+    y, scene = np.array(col["y"]), np.array(col["scene"])
+    encoder = MiniLMEncoder()
+    cfg = PerceptionConfig(**overrides)
+    p = build_perceiver(cfg, encoder=encoder)
+    emb = p.embedder
+    Fn = F / np.maximum(np.linalg.norm(F, axis=1, keepdims=True), 1e-12)
+    E = [emb.embed_text(v) for v in col["vocab"]]  # type: ignore[attr-defined]
+    lab = np.flatnonzero(y >= 0)
+
+    prior_cache: dict[tuple, np.ndarray] = {}
+
+    def bias(tau: float, s: int) -> np.ndarray:
+        key = (round(tau, 6), tuple(col["vocab"][s]))
+        if key not in prior_cache:
+            prior_cache[key] = prior_adjustment(Fn @ E[s].T, tau)
+        return prior_cache[key]
+
+    def logits(tau: float, rows: np.ndarray, with_prior: bool = True) -> np.ndarray:
+        width = max(len(v) for v in col["vocab"])
+        out = np.full((len(rows), width), -np.inf)
+        for s in np.unique(scene[rows]):
+            sel = rows[scene[rows] == s]
+            b = bias(tau, int(s)) if with_prior else 0.0
+            out[np.searchsorted(rows, sel), : len(E[s])] = tau * (Fn[sel] @ E[s].T) + b
+        return out
+
+    def nll(tau: float, rows: np.ndarray, with_prior: bool = True) -> float:
+        return temperature_nll(logits(tau, rows, with_prior), y[rows], 1.0)
+
+    def fit(rows: np.ndarray, with_prior: bool = True) -> float:
+        r = minimize_scalar(lambda lt: nll(math.exp(lt), rows, with_prior), bounds=(math.log(1.0), math.log(200.0)),
+                            method="bounded", options={"xatol": 1e-4})
+        return float(math.exp(r.x))
+
+    tau = fit(lab)
+    tau_plain = fit(lab, with_prior=False)
+    top1 = float((logits(tau, lab).argmax(axis=1) == y[lab]).mean())
+    top1_plain = float((logits(tau_plain, lab, False).argmax(axis=1) == y[lab]).mean())
+    is_obj = np.array(col["obj"])[lab] == 1
+    top1_obj = float((logits(tau, lab).argmax(axis=1) == y[lab])[is_obj].mean())
+    even = lab[scene[lab] % 2 == 0]
+    odd = lab[scene[lab] % 2 == 1]
+    tau_even = fit(even)
+    out = {"recipe": emb.recipe, "proposals": len(F), "labelled": len(lab),  # type: ignore[attr-defined]
+           "tau_fitted": tau, "nll": nll(tau, lab), "top1_in_sample": top1,
+           "top1_objects_in_sample": top1_obj,
+           "tau_without_prior": tau_plain, "nll_without_prior": nll(tau_plain, lab, False),
+           "top1_without_prior": top1_plain, "tau_even_scenes": tau_even,
+           "odd_scenes_nll_with_even_tau": nll(tau_even, odd), "eval": res, "frames": args.fit_embedded}
+    if not args.dry_run:
+        cmd = f"bench/perception.py --fit-embedded {args.fit_embedded} " + " ".join(f"--set {s}" for s in
+                                                                                    parse_overrides_raw(args))
+        np.savez_compressed(LABEL_PRIOR_PATH, f=F.astype(np.float16), recipe=np.array(emb.recipe),  # type: ignore
+                            command=np.array(cmd.strip()))
+        lines = [ln.strip() for ln in (models_dir_path() / "efficientnet_labels.txt").read_text().splitlines()
+                 if ln.strip()]
+        names = emb._encode(lines)  # type: ignore[attr-defined]
+        np.savez_compressed(NAMES_CACHE_PATH, emb=names.astype(np.float32),
+                            key=np.array(emb._names_key(lines)))  # type: ignore[attr-defined]
+        out["written"] = [str(LABEL_PRIOR_PATH), str(NAMES_CACHE_PATH)]
+    print(f"tau {tau:.2f} (without prior {tau_plain:.2f}), NLL {out['nll']:.3f} "
+          f"(without {out['nll_without_prior']:.3f})"
+          f", in-sample top-1 {top1:.3f} (without {top1_plain:.3f}; objects {top1_obj:.3f}), {len(F)} proposals, "
+          f"{len(lab)} labelled")
+    print(json.dumps(out))
+
+
+def parse_overrides_raw(args: argparse.Namespace) -> list[str]:
+    """The ``--set`` items the user gave (without the ones --fit-embedded adds)."""
+    return [s for s in args.set if s != "prior_adjust=false"]
+
+
+def models_dir_path() -> Path:
+    from services.perception.embedded import models_dir
+
+    return models_dir()
+
+
+def startup(args: argparse.Namespace) -> None:
+    """Start ``python -m services.perception`` (default config, listening on a free local port) ``--views`` times
+    and time each start until its ``perception/vocabulary`` queryable answers a client; one line of JSON."""
+    import os
+    import subprocess
+    import sys
+
+    from common import keys as K
+    from common.bus import BusConfig, Node, free_port
+
+    times = []
+    for _ in range(args.views or 3):
+        port = free_port()
+        env = dict(os.environ, SCOUT_BUS__LISTEN=f"tcp/127.0.0.1:{port}")
+        t0 = time.monotonic()
+        proc = subprocess.Popen([sys.executable, "-m", "services.perception"], env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        ready = None
+        try:
+            while ready is None and time.monotonic() - t0 < 60 and proc.poll() is None:
+                try:
+                    with Node("startup-probe", BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as node:
+                        while ready is None and time.monotonic() - t0 < 60:
+                            if node.get(K.VOCABULARY, timeout_s=0.2) is not None:
+                                ready = time.monotonic() - t0
+                            else:
+                                time.sleep(0.05)
+                except ConnectionError:
+                    time.sleep(0.05)
+        finally:
+            proc.terminate()
+            proc.wait(10)
+        times.append(ready)
+        print(f"vocabulary served {ready:.2f} s after the process started" if ready else "not ready in 60 s",
+              flush=True)
+    ok = [t for t in times if t is not None]
+    print(json.dumps({"startup_to_vocabulary_s": times, "median_s": float(np.median(ok)) if ok else None}))
+
+
+def time_variants(args: argparse.Namespace) -> None:
+    """Median ms per frame of several embedded configurations on the same cached frames, interleaved frame by frame
+    in one process (so that a shared machine's load hits all alike): ``--time-variants "a:k=v,k=v;b:k=v"``
+    (an empty override list is the default config), over the first ``--views`` frames of each cached scene."""
+    encoder = MiniLMEncoder()
+    specs = []
+    for item in args.time_variants.split(";"):
+        name, _, kv = item.partition(":")
+        specs.append((name, parse_overrides([x for x in kv.split(",") if x])))
+    times: dict[str, list[float]] = defaultdict(list)
+    for meta, frames in cached_scenes(args.eval_frames):
+        ps = {n: build_perceiver(PerceptionConfig(vocabulary=meta["vocabulary"], **o), encoder=encoder)
+              for n, o in specs}
+        for p in ps.values():
+            p.warm_up()
+        for frame in frames[: args.views or len(frames)]:
+            for n, p in ps.items():
+                t0 = time.perf_counter()
+                p.process(frame)
+                times[n].append(1000 * (time.perf_counter() - t0))
+        print(meta["scene"] + ": " + ", ".join(f"{n} {np.median(t):.0f} ms" for n, t in times.items()), flush=True)
+    print(json.dumps({n: {"median_ms": float(np.median(t)), "p90_ms": float(np.percentile(t, 90)), "frames": len(t)}
+                      for n, t in times.items()} | {"variants": dict(specs)}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--views", type=int, default=None, help="viewpoints per scene (default 20, --calibrate 40)")
@@ -394,7 +715,47 @@ def main() -> None:
     ap.add_argument("--keep-walls", action="store_true", help="--labels: wall-fragment filter off (before)")
     ap.add_argument("--cache", default=None, help="--labels: npz of the collected views (reused if it exists)")
     ap.add_argument("--make-prior", action="store_true", help="write assets/embedded_visual_prior.npz")
+    ap.add_argument("--render-frames", default=None, help="write random views of --scenes to this folder")
+    ap.add_argument("--eval-frames", default=None, help="label benchmark on cached frames (comma-separated folders)")
+    ap.add_argument("--set", action="append", default=[], help="PerceptionConfig override key=value (repeatable)")
+    ap.add_argument("--out", default=None, help="--eval-frames: also write the JSON result here")
+    ap.add_argument("--fit-embedded", default=None, help="fit the embedded label prior and tau on cached TRAIN frames")
+    ap.add_argument("--dry-run", action="store_true", help="--fit-embedded: print the fit, write no asset")
+    ap.add_argument("--save-collected", default=None, help="npz of every prediction's inputs")
+    ap.add_argument("--synonyms", action="store_true", help="--eval-frames: synonym vocabulary + 20 distractors")
+    ap.add_argument("--time-variants", default=None, help="--eval-frames: 'name:k=v,k=v;name2:...' timed alike")
+    ap.add_argument("--startup", action="store_true", help="time service start -> vocabulary served (--views runs)")
     args = ap.parse_args()
+    args.collect = False
+    if args.startup:
+        startup(args)
+        return
+    if args.fit_embedded:
+        args.backends = "embedded"
+        fit_embedded(args)
+        return
+    if args.render_frames:
+        args.views = args.views or 12
+        render_frames(args)
+        return
+    if args.time_variants:
+        time_variants(args)
+        return
+    if args.eval_frames:
+        args.backends = "embedded" if args.backends == "embedded,simulated" else args.backends
+        args.collect = bool(args.save_collected)
+        res = eval_frames(args)
+        col = res.pop("_collected", None)
+        if col is not None:
+            np.savez_compressed(args.save_collected, f=np.array(col["f"], np.float32), p1=np.array(col["p1"]),
+                                ssd=np.array(col["ssd"], np.float32),
+                                p2=np.array(col["p2"]), y=np.array(col["y"]), obj=np.array(col["obj"]),
+                                scene=np.array(col["scene"]), vocab=np.array(json.dumps(col["vocab"])))
+        line = json.dumps(res)
+        print(line)
+        if args.out:
+            Path(args.out).write_text(line + "\n")
+        return
     if args.labels or args.make_prior:
         args.views = args.views or 30
         (label_report if args.labels else make_prior)(args)
@@ -415,8 +776,8 @@ def main() -> None:
     # embedded f_vis variants on matched instances: key -> [correct, total]
     variants: dict[str, list[int]] = defaultdict(lambda: [0, 0])
     gt_mask_correct = [0, 0]
-    # plain ConSE (the notes' baseline recipe): first class name, no centring, no CSLS
-    raw_conse = ConSEEmbedder(encoder=encoder, top_k=10, center=False, csls=False, full_names=False)
+    # plain ConSE (the notes' baseline recipe): first class name, no centring, no prior adjustment
+    raw_conse = ConSEEmbedder(encoder=encoder, top_k=10, center=False, full_names=False, prior_adjust=False)
     for scene in args.scenes.split(","):
         scen = load_scenario(scene)
         world = World.from_scenario(scen)
@@ -485,7 +846,7 @@ def main() -> None:
                             crop, masked = crop_pair(r.rgb, masks[i], tuple(o.bbox_xyxy.tolist()),
                                                      margin=e.crop_margin)  # type: ignore[attr-defined]
                             pc, pm = e.probabilities(crop), e.probabilities(masked)  # type: ignore[attr-defined]
-                            for space, model in (("csls", e), ("conse", raw_conse)):
+                            for space, model in (("default", e), ("conse", raw_conse)):
                                 E = model.embed_text(vocab)
                                 for k in (5, 10, 20):
                                     model.top_k = k

@@ -9,17 +9,18 @@ from .core import Perceiver, PipelineParams
 from .text import MiniLMEncoder
 
 #: f_vis fusion weight per backend (bench/perception.py; the simulated sensor ignores it). embedded: 0.75, the best
-#: of crop-only / mask-only / fused on held-out views (0.383 vs 0.379 crop-only), at 338 ms per frame (target
-#: 400); 1.0 saves one classifier pass per proposal (249 ms) for that small loss (docs/perception.md).
+#: of crop-only / mask-only / fused on held-out views (0.383 vs 0.379 crop-only; issue 14 on the train suite's odd
+#: scenes: 0.411 vs 0.405 crop-only); 1.0 saves one classifier pass per proposal (docs/perception.md).
 DEFAULT_FUSION_WEIGHT = {"embedded": 0.75, "openvocab": 0.5, "simulated": 0.5}
 
-#: Calibrated temperature tau of q(c) = softmax(tau cos(f_vis, e_c)) per backend: temperature scaling (Guo et al.
-#: 2017, minimum NLL of the true label) on matched instances of rendered frames of the TRAIN suite's first 10
-#: scenes, 20 random views each (`scout scenes generate --suite train --size 10 --out out/scenes-train`, then
-#: `bench/perception.py --calibrate --views 20 --scenes <those files>`; output in docs/data/calibrate_train.txt:
-#: embedded 10.09 on 1,350 instances, simulated 26.67 on 2,300). The paper scenes gave 10.8 and 33.0 before the
-#: suites existed. openvocab uses the CLIP model's own logit scale instead.
-DEFAULT_TAU = {"embedded": 10.09, "simulated": 26.67}
+#: Calibrated temperature tau of q(c) = softmax(tau cos(f_vis, e_c) + b_c) per backend: temperature scaling (Guo et
+#: al. 2017, minimum NLL of the true label) on matched instances of rendered frames of the TRAIN suite.
+#: embedded: 8.42, fitted jointly with its prior adjustment b(tau) (issue 14: no hubness coordinate, SSD expert,
+#: mean-filled crops) by `bench/perception.py --fit-embedded <train frames>` on 20 train scenes x 10 random views,
+#: 1,273 matched instances (output: docs/data/fit_embedded_train.txt; the former 10.09 was fitted for the CSLS
+#: space). simulated: 26.67 on 2,300 instances of the first 10 train scenes x 20 views (`bench/perception.py
+#: --calibrate`, docs/data/calibrate_train.txt). openvocab uses the CLIP model's own logit scale instead.
+DEFAULT_TAU = {"embedded": 8.42, "simulated": 26.67}
 
 
 def resolve_tau(cfg: PerceptionConfig, *, model_logit_scale: float | None = None) -> float:
@@ -67,8 +68,9 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
     proposer = DepthProposer(min_mask_pixels=cfg.min_mask_pixels, max_instance_extent_m=cfg.max_instance_extent_m,
                              max_depth_m=cfg.max_depth_m, ssd=ssd, propose_structures=cfg.propose_structures,
                              drop_wall_fragments=cfg.drop_wall_fragments)
-    emb = ConSEEmbedder(encoder=encoder, top_k=cfg.conse_top_k, center=cfg.center_text_space, csls=cfg.csls,
-                        crop_margin=cfg.crop_margin, prompt_templates=cfg.prompt_templates,
+    emb = ConSEEmbedder(encoder=encoder, top_k=cfg.conse_top_k, center=cfg.center_text_space,
+                        crop_margin=cfg.crop_margin, crop_fill=cfg.crop_fill, prompt_templates=cfg.prompt_templates,
+                        prior_adjust=cfg.prior_adjust, ssd_weight=cfg.ssd_expert_weight,
                         visual_calibration=cfg.visual_calibration, fusion_weight_crop=params.fusion_weight_crop)
     return Perceiver(backend="embedded", labels=cfg.vocabulary, detector=proposer, segmenter=proposer, embedder=emb,
                      params=params)

@@ -69,12 +69,17 @@ class PerceptionConfig:
     #: Merge SSD-MobileNet COCO boxes into the class-agnostic depth/colour proposals.
     use_ssd: bool = False
     ssd_score_threshold: float = 0.5
+    #: Weight a of the second label expert, SSD-MobileNet COCO on upscaled proposal crops, fused log-linearly
+    #: with the EfficientNet ConSE vector (0 = off, no SSD pass). 0.5: best of 0-0.7 on the train suite (fit on
+    #: its even scenes, scored on its odd ones; docs/perception.md).
+    ssd_expert_weight: float = 0.5
     #: ConSE: number T of top ImageNet classes whose text embeddings are mixed.
     conse_top_k: int = 10
     #: Centre the text space on the mean ImageNet class-name embedding (removes the shared "object" direction).
     center_text_space: bool = True
-    #: CSLS hubness correction of label scores, as one extra embedding coordinate (D = 385).
-    csls: bool = True
+    #: Prior adjustment of the label scores (Saerens et al. 2002): per-label biases b_c, fitted so that the mean
+    #: belief over unlabelled training-scene proposals is uniform, published as Vocabulary.label_log_prior.
+    prior_adjust: bool = True
     #: Largest extent (m) an instance may have; bigger clusters are structure (walls, furniture sides).
     max_instance_extent_m: float = 0.9
     #: Drop proposals that are fragments of large vertical planes (walls), see embedded.vertical_plane_fragment.
@@ -85,8 +90,11 @@ class PerceptionConfig:
     visual_calibration: str = "none"
     #: Class-agnostic proposals of supporting structures (furniture: regions around the removed support planes).
     propose_structures: bool = True
-    #: Context margin around the box crop, as a fraction of the box size.
+    #: Context margin around the box crop, as a fraction of the box size (0, 0.1, 0.25, 0.5, 0.75 measured on the
+    #: train suite: tighter is worse, 0.5 best overall; docs/perception.md).
     crop_margin: float = 0.5
+    #: Fill of the masked crop's non-mask pixels and of the square padding: mean (the box's mean colour) | zero.
+    crop_fill: str = "mean"
 
     # -- simulated backend ------------------------------------------------------------------------------------
     seed: int = 0
@@ -133,6 +141,10 @@ class PerceptionConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.visual_calibration not in ("none", "mean", "prior"):
             raise ValueError(f"visual_calibration must be none, mean or prior, got {self.visual_calibration!r}")
+        if not 0.0 <= self.ssd_expert_weight < 1.0:
+            raise ValueError(f"ssd_expert_weight must be in [0, 1), got {self.ssd_expert_weight}")
+        if self.crop_fill not in ("zero", "mean"):
+            raise ValueError(f"crop_fill must be zero or mean, got {self.crop_fill!r}")
         if self.conse_top_k < 1:
             raise ValueError(f"conse_top_k must be >= 1, got {self.conse_top_k}")
         if self.max_depth_m <= 0 or self.max_instance_extent_m <= 0 or self.crop_margin < 0:

@@ -4,9 +4,11 @@ For a posed RGB-D frame I_t the pipeline is detector -> segmenter -> embedder, a
 observation d_j^t of D_t = {d_j^t} with
 - a 2D mask (cropped to its box),
 - depth-lifted 3D support points in the world frame, denoised by DBSCAN (largest cluster kept),
-- f_vis = normalize(w * f(crop) + (1 - w) * f(masked crop, zero padded)), the paper's weighted-sum fusion,
+- f_vis = normalize(w * f(crop) + (1 - w) * f(masked crop)), the paper's weighted-sum fusion,
 - f_text, the text embedding of its label,
-- label scores q(c) = softmax_c(tau * cos(f_vis, e_c)) over the vocabulary L (the paper's in-frame belief).
+- label scores q(c) = softmax_c(tau * cos(f_vis, e_c) + b_c) over the vocabulary L (the paper's in-frame belief;
+  b_c is the backend's prior adjustment, published as ``Vocabulary.label_log_prior``, zeros when it has none),
+- view quality (``view_quality``: mask cut by the image border, mask area, depth-edge occlusion), every backend.
 
 Backends supply the three stages (see ``Detector``, ``Segmenter``, ``Embedder``); this module has no bus and no I/O.
 """
@@ -194,18 +196,26 @@ def fuse_visual(f_crop: np.ndarray, f_masked: np.ndarray, weight_crop: float) ->
     return l2_normalize(weight_crop * l2_normalize(f_crop) + (1.0 - weight_crop) * l2_normalize(f_masked))
 
 
-def in_frame_belief(f_vis: np.ndarray, label_embeddings: np.ndarray, tau: float) -> np.ndarray:
-    """q(c) = exp(tau sim(f, e_c)) / sum_c' exp(tau sim(f, e_c')), rows of ``f_vis`` against rows of e_c."""
+def in_frame_belief(f_vis: np.ndarray, label_embeddings: np.ndarray, tau: float,
+                    bias: np.ndarray | None = None) -> np.ndarray:
+    """q(c) = exp(tau sim(f, e_c) + b_c) / sum_c' exp(tau sim(f, e_c') + b_c'), rows of ``f_vis`` against rows of
+    e_c; ``bias`` b (one per label, the prior adjustment ``Vocabulary.label_log_prior``) None = zeros."""
     sims = l2_normalize(np.atleast_2d(f_vis)) @ l2_normalize(label_embeddings).T
     z = tau * sims
+    if bias is not None:
+        z = z + np.asarray(bias, dtype=np.float32)[None, :]
     z -= z.max(axis=1, keepdims=True)
     q = np.exp(z)
     return (q / q.sum(axis=1, keepdims=True)).astype(np.float32)
 
 
 def crop_pair(rgb: np.ndarray, mask: np.ndarray, box_xyxy: tuple[int, int, int, int], *,
-              margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """(box crop with ``margin`` context, masked crop cut to the mask's box with non-mask pixels zeroed)."""
+              margin: float = 0.0, fill: str = "zero") -> tuple[np.ndarray, np.ndarray]:
+    """(box crop with ``margin`` context, masked crop cut to the mask's box with non-mask pixels filled).
+
+    ``fill``: "zero" (black) or "mean", the mean colour of the box crop (without margin), so that the classifier
+    sees the object on a neutral background of its own colours rather than on black.
+    """
     h, w = mask.shape
     x0, y0, x1, y1 = box_xyxy
     mx, my = round((x1 - x0) * margin), round((y1 - y0) * margin)
@@ -213,18 +223,84 @@ def crop_pair(rgb: np.ndarray, mask: np.ndarray, box_xyxy: tuple[int, int, int, 
     mb = mask_bbox(mask) or box_xyxy
     mx0, my0, mx1, my1 = mb
     sub = mask[my0:my1, mx0:mx1]
-    masked = np.where(sub[:, :, None], rgb[my0:my1, mx0:mx1], 0).astype(np.uint8)
+    region = rgb[my0:my1, mx0:mx1]
+    if fill == "mean":
+        bg = region.reshape(-1, 3).mean(axis=0).round().astype(np.uint8) if region.size else np.zeros(3, np.uint8)
+    elif fill == "zero":
+        bg = np.zeros(3, np.uint8)
+    else:
+        raise ValueError(f"fill must be zero or mean, got {fill!r}")
+    masked = np.where(sub[:, :, None], region, bg[None, None, :]).astype(np.uint8)
     return np.ascontiguousarray(crop), masked
 
 
-def square_pad(img: np.ndarray) -> np.ndarray:
-    """Zero-pad an (h, w, 3) image to a centred square (keeps the aspect ratio for the classifier)."""
+def square_pad(img: np.ndarray, fill: np.ndarray | Sequence[int] | None = None) -> np.ndarray:
+    """Pad an (h, w, 3) image to a centred square (keeps the aspect ratio for the classifier); the padding is
+    ``fill`` (an RGB colour), black when None."""
     h, w = img.shape[:2]
     s = max(h, w, 1)
     out = np.zeros((s, s, 3), dtype=img.dtype)
+    if fill is not None:
+        out[:] = np.asarray(fill, dtype=img.dtype)
     y, x = (s - h) // 2, (s - w) // 2
     out[y: y + h, x: x + w] = img
     return out
+
+
+#: view_quality: mask area (pixels) at which the area factor reaches 1 - 1/e (as the simulated sensor's g_area).
+VIEW_AREA_PX = 800.0
+#: view_quality: a contour pixel counts as occluded when a neighbour outside the mask is nearer by more than
+#: max(VIEW_OCCLUSION_ABS_M, VIEW_OCCLUSION_REL z).
+VIEW_OCCLUSION_ABS_M = 0.02
+VIEW_OCCLUSION_REL = 0.03
+
+
+def view_quality(mask: np.ndarray, depth: np.ndarray) -> float:
+    """How much of an object one view shows, in [0, 1]: g_border * g_area * g_occlusion.
+
+    ``mask`` is the instance's full-frame bool mask, ``depth`` the frame's depth (m, 0 = no return).
+    - g_border = 1 - b: b is the share of the mask's contour pixels (mask pixels with a 4-neighbour outside the
+      mask, or on the image border) that lie on the image border, i.e. where the view cuts the object;
+    - g_area = 1 - exp(-A / VIEW_AREA_PX), A the mask's pixels (small masks carry little evidence);
+    - g_occlusion = 1 - o: o is the share of the contour pixels inside the image with a 4-neighbour outside the
+      mask whose depth is valid and nearer by more than max(VIEW_OCCLUSION_ABS_M, VIEW_OCCLUSION_REL z): something
+      in front cuts the object there (a depth edge where the object is the far side).
+    An empty mask has quality 0. Pure function (numpy only).
+    """
+    m = np.asarray(mask, dtype=bool)
+    area = int(m.sum())
+    if area == 0:
+        return 0.0
+    H, W = m.shape
+    rows = np.flatnonzero(m.any(axis=1))
+    cols = np.flatnonzero(m.any(axis=0))
+    # the mask's box with one pixel of context, clipped to the image; padded by one more pixel, so that a padded
+    # pixel next to a mask pixel is always outside the image
+    wy0, wy1 = max(0, int(rows[0]) - 1), min(H, int(rows[-1]) + 2)
+    wx0, wx1 = max(0, int(cols[0]) - 1), min(W, int(cols[-1]) + 2)
+    mw = m[wy0:wy1, wx0:wx1]
+    zw = np.asarray(depth[wy0:wy1, wx0:wx1], dtype=np.float32)
+    mp, zp = np.pad(mw, 1), np.pad(zw, 1)
+    outside = np.ones(mp.shape, dtype=bool)
+    outside[1:-1, 1:-1] = False
+    thr = np.maximum(VIEW_OCCLUSION_ABS_M, VIEW_OCCLUSION_REL * zw)
+    contour = np.zeros(mw.shape, dtype=bool)
+    border = np.zeros(mw.shape, dtype=bool)
+    occluded = np.zeros(mw.shape, dtype=bool)
+    h, w = mw.shape
+    for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        nb_m = mp[1 + dy: 1 + dy + h, 1 + dx: 1 + dx + w]
+        nb_z = zp[1 + dy: 1 + dy + h, 1 + dx: 1 + dx + w]
+        nb_out = outside[1 + dy: 1 + dy + h, 1 + dx: 1 + dx + w]
+        edge = mw & ~nb_m
+        contour |= edge
+        border |= edge & nb_out
+        occluded |= edge & ~nb_out & (nb_z > 0) & (nb_z < zw - thr)
+    n_contour = int(contour.sum())
+    b = int(border.sum()) / n_contour
+    o = int((occluded & ~border).sum()) / n_contour
+    g_area = 1.0 - float(np.exp(-area / VIEW_AREA_PX))
+    return float(np.clip((1.0 - b) * g_area * (1.0 - o), 0.0, 1.0))
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -259,11 +335,22 @@ class Perceiver:
         self.params = params
         self.label_embeddings = l2_normalize(embedder.embed_text(self.labels))  # e_c
         self.vocabulary_id = vocabulary_id(embedder.model_id, self.labels)
+        # prior adjustment b_c (Saerens et al. 2002) where the embedder has one fitted for this tau, else None
+        fit = getattr(embedder, "label_log_prior", None)
+        bias = fit(self.label_embeddings, float(params.tau)) if callable(fit) else None
+        self.label_log_prior: np.ndarray | None = None if bias is None else np.asarray(bias, np.float32)
+
+    def warm_up(self) -> None:
+        """Run the embedder's models once (where it has ``warm_up``), so the first frame costs what any frame does."""
+        warm = getattr(self.embedder, "warm_up", None)
+        if callable(warm):
+            warm()
 
     def vocabulary(self) -> Vocabulary:
         """The label set and its embeddings e_c (what the graph uses for q(c))."""
         return Vocabulary(vocabulary_id=self.vocabulary_id, model_id=self.embedder.model_id, labels=self.labels,
-                          embeddings=self.label_embeddings.astype(np.float32), logit_scale=float(self.params.tau))
+                          embeddings=self.label_embeddings.astype(np.float32), logit_scale=float(self.params.tau),
+                          label_log_prior=self.label_log_prior)
 
     def process(self, frame: Frame) -> Observations:
         """All observations d_j^t of one valid frame (call ``validate_frame`` first); may be empty."""
@@ -293,7 +380,7 @@ class Perceiver:
             props = [k[0] for k in kept]
             f_vis = l2_normalize(self.embedder.embed_instances(
                 frame, props, fusion_weight_crop=p.fusion_weight_crop, labels=self.labels))
-            q = in_frame_belief(f_vis, self.label_embeddings, p.tau)
+            q = in_frame_belief(f_vis, self.label_embeddings, p.tau, self.label_log_prior)
             for i, (prop, pts, box) in enumerate(kept):
                 if prop.label is not None:  # class-conditioned detector: its label and score (Grounding DINO)
                     label, confidence = prop.label, float(prop.score)
@@ -311,6 +398,7 @@ class Perceiver:
                     label=label,
                     confidence=confidence,
                     label_scores=q[i].astype(np.float32),
+                    view_quality=view_quality(prop.mask, frame.depth),
                 ))
         return Observations(frame_id=frame.frame_id, stamp_s=frame.stamp_s, backend=self.backend,
                             vocabulary_id=self.vocabulary_id, T_world_cam=np.asarray(frame.T_world_cam, np.float64),

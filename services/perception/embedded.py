@@ -26,12 +26,17 @@ Embedder (ConSE, Norouzi et al. ICLR 2014, in the MiniLM sentence space):
   t~ = normalize(t - mu): MiniLM puts all object nouns in a narrow cone, and centring spreads the cosines so
   tau * cos separates labels. No table from ImageNet classes to scene labels exists anywhere: any label works.
   ImageNet classes are named by their whole synonym line ("analog clock", "packet", "coffee mug, ...").
-Hubness correction (CSLS, Conneau et al. ICLR 2018): some labels ("container", "vase") lie close to many ImageNet
-  classes and win too often. CSLS scores 2 cos(f, e_c) - r_c with r_c the mean cosine of e_c to its K nearest
-  ImageNet class embeddings. To keep the graph's q(c) = softmax(tau cos(f_vis, e_c)) a plain cosine, the space
-  gets one more coordinate: f_vis = normalize([f, BETA]), e_c = normalize([e_c, -r_c / BETA]), so that
-  cos(f_vis, e_c) is proportional to cos(f, e_c) - r_c (up to the per-label norm sqrt(1 + r_c^2 / BETA^2)).
-  D is then 385; f_text uses the same map.
+Prior adjustment (Saerens et al., Neural Computation 2002), replacing the former CSLS hubness coordinate (which
+  scaled each label's cosine by its own 1 / sqrt(1 + r_c^2 / beta^2), i.e. a per-label temperature, and made labels
+  with no ImageNet neighbour into sinks): q(c) = softmax(tau cos(f_vis, e_c) + b_c), with b fitted so that the
+  mean belief over unlabelled proposals of the TRAINING scenes is uniform (``calibration.prior_adjustment``). The
+  proposals' fused ConSE vectors are stored (``assets/embedded_label_prior.npz``, made by ``bench/perception.py
+  --fit-embedded``), so b is computed at start-up for any vocabulary and tau; the core publishes it as
+  ``Vocabulary.label_log_prior``. f_vis and e_c stay plain unit vectors of the centred MiniLM space (D = 384).
+Crops: the box crop with ``crop_margin`` context, and the masked crop (the mask's box, non-mask pixels filled with
+  the box's mean colour with ``crop_fill="mean"``, black with "zero"); both are square-padded with the same fill
+  and resized to the classifier's 280 x 280. All crops of a frame go through ``probabilities_batch`` in one call
+  (the int8 EfficientNet-Lite3 has a fixed batch of 1, so it invokes once per crop into preallocated tensors).
 Prompt templates (``prompt_templates``, as CLIP's zero-shot recipe, Radford et al. 2021): every text, ImageNet
   class names and vocabulary labels alike, is embedded as the normalised mean over PROMPT_TEMPLATES ("a photo of
   a {}." ...), so both sides of the cosine are the same kind of sentence.
@@ -68,12 +73,41 @@ PLANE_MIN_SHARE = 0.005  # a support plane holds at least this share of the vali
 FLOOR_CLEAR_M = 0.03  # world z above which a pixel is not floor (the world frame is gravity-aligned, floor z = 0)
 STRUCT_MARGIN_M = 0.04  # a structure's prism: footprint and top of its support planes plus this
 CLASSIFIER_SIZE = 280
-HUB_BETA = 0.5  # weight of the hubness coordinate (small: keeps cos(f_vis, f_vis') close to the ConSE cosine)
-CSLS_K = 5
 PROMPT_TEMPLATES = ("a photo of a {}.", "a photo of the {}.", "a close-up photo of a {}.", "a photo of a small {}.",
                     "a rendering of a {}.")
 EPS_PRIOR = 1e-3
-PRIOR_PATH = Path(__file__).resolve().parent / "assets" / "embedded_visual_prior.npz"
+ASSETS = Path(__file__).resolve().parent / "assets"
+PRIOR_PATH = ASSETS / "embedded_visual_prior.npz"
+LABEL_PRIOR_PATH = ASSETS / "embedded_label_prior.npz"
+NAMES_CACHE_PATH = ASSETS / "imagenet_names_minilm.npz"
+
+
+def texts_key(model_id: str, texts: Sequence[str]) -> str:
+    """sha256 of an encoder id and the texts in order (what a stored embedding table was made from)."""
+    import hashlib
+
+    h = hashlib.sha256(model_id.encode())
+    for t in texts:
+        h.update(b"\x00" + t.encode())
+    return h.hexdigest()
+
+
+def cached_text_embeddings(key: str, path: Path = NAMES_CACHE_PATH) -> np.ndarray | None:
+    """The stored (N, D) embeddings if ``path`` holds the table for ``key`` (else None: compute them)."""
+    if not path.exists():
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        if str(z["key"]) != key:
+            return None
+        return z["emb"].astype(np.float32)
+
+
+def load_label_prior(path: Path = LABEL_PRIOR_PATH) -> tuple[np.ndarray, str] | None:
+    """(f (N, D) float32, recipe) of the stored training proposals, or None when there is no such file."""
+    if not path.exists():
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        return z["f"].astype(np.float32), str(z["recipe"])
 
 
 def load_visual_prior(path: Path = PRIOR_PATH) -> dict[str, np.ndarray]:
@@ -389,21 +423,89 @@ class SSDDetector:
         return out
 
 
+#: The TensorFlow model zoo's COCO label map (90 ids, 80 used) of SSD-MobileNet-v2 COCO; id 0 is background.
+COCO_NAMES: dict[int, str] = dict(enumerate((
+    "background", "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat",
+    "traffic light", "fire hydrant", "", "stop sign", "parking meter", "bench", "bird", "cat", "dog", "horse",
+    "sheep", "cow", "elephant", "bear", "zebra", "giraffe", "", "backpack", "umbrella", "", "", "handbag", "tie",
+    "suitcase", "frisbee", "skis", "snowboard", "sports ball", "kite", "baseball bat", "baseball glove",
+    "skateboard", "surfboard", "tennis racket", "bottle", "", "wine glass", "cup", "fork", "knife", "spoon",
+    "bowl", "banana", "apple", "sandwich", "orange", "broccoli", "carrot", "hot dog", "pizza", "donut", "cake",
+    "chair", "couch", "potted plant", "bed", "", "dining table", "", "", "toilet", "", "tv", "laptop", "mouse",
+    "remote", "keyboard", "cell phone", "microwave", "oven", "toaster", "sink", "refrigerator", "", "book",
+    "clock", "vase", "scissors", "teddy bear", "hair drier", "toothbrush")))
+SSD_SIZE = 300
+SSD_MIN_SCORE = 0.05  # detections below this are ignored by the expert
+
+
+class SSDExpert:
+    """A second, independent label expert: SSD-MobileNet-v2 COCO run on the proposals' box crops upscaled (on the
+    whole 640 x 480 frame shrunk to 300 x 300, shelf objects are ~10 px and it finds nothing). The crops of a
+    frame are batched into mosaics of ``tile`` x ``tile`` square cells (default 2: each crop at 150 x 150 px), one
+    300 x 300 forward pass per mosaic (OpenCV DNN); a detection belongs to the cell holding its box centre. Per
+    crop, s_k = the highest score of a class-k detection (>= SSD_MIN_SCORE). A rendered mug crop scores cup 0.99
+    alone at 300 px, 0.88-0.96 in a 2 x 2 mosaic, 0.2-0.4 in 3 x 3, so 2 x 2 quarters the cost at little loss."""
+
+    def __init__(self, *, folder: Path | None = None, tile: int = 2) -> None:
+        folder = folder or models_dir()
+        self.net = cv2.dnn.readNetFromTensorflow(str(folder / "frozen_inference_graph.pb"),
+                                                 str(folder / "ssd_mobilenet_v2_coco_2018_03_29.pbtxt"))
+        self.ids = [k for k, v in COCO_NAMES.items() if k > 0 and v]
+        self.names = [COCO_NAMES[k] for k in self.ids]
+        if tile < 1:
+            raise ValueError(f"tile must be >= 1, got {tile}")
+        self.tile = tile
+
+    def scores(self, imgs: Sequence[np.ndarray]) -> np.ndarray:
+        """(len(imgs), len(self.names)) best detection score per COCO class of each (already square) RGB image."""
+        out = np.zeros((len(imgs), len(self.ids)), dtype=np.float32)
+        if not imgs:
+            return out
+        col = {k: j for j, k in enumerate(self.ids)}
+        g = self.tile
+        cell = SSD_SIZE // g
+        per = g * g
+        for start in range(0, len(imgs), per):
+            chunk = imgs[start: start + per]
+            mosaic = np.zeros((SSD_SIZE, SSD_SIZE, 3), dtype=np.uint8)
+            for k, im in enumerate(chunk):
+                r, c = divmod(k, g)
+                mosaic[r * cell: (r + 1) * cell, c * cell: (c + 1) * cell] = cv2.resize(
+                    im, (cell, cell), interpolation=cv2.INTER_LINEAR)
+            self.net.setInput(cv2.dnn.blobFromImage(mosaic, size=(SSD_SIZE, SSD_SIZE), swapRB=False))
+            det = self.net.forward().reshape(-1, 7)
+            for _, cls, score, x0, y0, x1, y1 in det:
+                j = col.get(int(cls))
+                if j is None or score < SSD_MIN_SCORE:
+                    continue
+                cx = min(g - 1, max(0, int((x0 + x1) / 2 * g)))
+                cy = min(g - 1, max(0, int((y0 + y1) / 2 * g)))
+                k = cy * g + cx
+                if k < len(chunk):
+                    out[start + k, j] = max(out[start + k, j], float(score))
+        return out
+
+
 class ConSEEmbedder:
     """EfficientNet-Lite3 ImageNet probabilities mapped into the MiniLM text space by ConSE (see module doc)."""
 
-    def __init__(self, *, encoder: MiniLMEncoder, top_k: int = 10, center: bool = True, csls: bool = True,
-                 crop_margin: float = 0.5, full_names: bool = True, folder: Path | None = None,
-                 num_threads: int = 2, prompt_templates: bool = False, visual_calibration: str = "none",
-                 fusion_weight_crop: float = 0.75, visual_prior: dict[str, np.ndarray] | None = None,
-                 csls_visual: bool = False) -> None:
+    def __init__(self, *, encoder: MiniLMEncoder, top_k: int = 10, center: bool = True,
+                 crop_margin: float = 0.5, crop_fill: str = "mean", full_names: bool = True,
+                 folder: Path | None = None, num_threads: int = 2, prompt_templates: bool = False,
+                 visual_calibration: str = "none", fusion_weight_crop: float = 0.75,
+                 visual_prior: dict[str, np.ndarray] | None = None, prior_adjust: bool = True,
+                 label_prior: tuple[np.ndarray, str] | None = None, ssd_weight: float = 0.0,
+                 ssd: SSDExpert | None = None) -> None:
         from ai_edge_litert.interpreter import Interpreter
 
         folder = folder or models_dir()
         self.encoder = encoder
         self.top_k = top_k
         self.crop_margin = crop_margin
-        self.csls = csls
+        if crop_fill not in ("zero", "mean"):
+            raise ValueError(f"crop_fill must be zero or mean, got {crop_fill!r}")
+        self.crop_fill = crop_fill
+        self.fusion_weight_crop = fusion_weight_crop
         self.templates = PROMPT_TEMPLATES if prompt_templates else ("{}",)
         if visual_calibration not in ("none", "mean", "prior"):
             raise ValueError(f"visual_calibration must be none, mean or prior, got {visual_calibration!r}")
@@ -415,14 +517,17 @@ class ConSEEmbedder:
         self._out_scale, self._out_zero = outp["quantization"]
         lines = [line.strip() for line in (folder / "efficientnet_labels.txt").read_text().splitlines() if line.strip()]
         self.class_names = [line.split(",")[0].strip() for line in lines]
-        raw = self._encode(lines if full_names else self.class_names)
+        names = lines if full_names else self.class_names
+        # the 1000 class-name embeddings are stored (start-up: encoding them takes ~10 s on 2 cores)
+        raw = cached_text_embeddings(self._names_key(names))
+        if raw is None:
+            raw = self._encode(names)
         self.mu = raw.mean(axis=0) if center else np.zeros(encoder.dim, dtype=np.float32)
         self.class_emb = self._centred(raw)  # t~_i
-        self.dim = encoder.dim + (1 if csls else 0)
+        self.dim = encoder.dim
         self.prior_p = np.zeros(len(lines), dtype=np.float32)  # pbar (only used by "prior")
         self.mu_vis = np.zeros(encoder.dim, dtype=np.float32)  # mu_vis (only used by "mean")
-        self.prior_f: np.ndarray | None = None  # the prior proposals' f (CSLS neighbourhoods with csls_visual)
-        if visual_calibration != "none" or csls_visual:
+        if visual_calibration != "none":
             st = visual_prior if visual_prior is not None else load_visual_prior()
             pc = dense_probs(st["idx_crop"], st["p_crop"], len(lines))
             pm = dense_probs(st["idx_masked"], st["p_masked"], len(lines))
@@ -430,15 +535,30 @@ class ConSEEmbedder:
             if visual_calibration == "mean":
                 self.mu_vis = np.mean([l2_normalize(self.fused(a, b, fusion_weight_crop, calibrated=False))
                                        for a, b in zip(pc, pm, strict=True)], axis=0)
-            if csls_visual:
-                self.prior_f = l2_normalize(np.stack([self.fused(a, b, fusion_weight_crop)
-                                                      for a, b in zip(pc, pm, strict=True)]))
         tag = "-centred" if center else ""
-        tag += "-csls" if csls else ""
         tag += "-prompts" if prompt_templates else ""
         tag += f"-vis{visual_calibration}" if visual_calibration != "none" else ""
-        tag += "-cslsvis" if csls_visual else ""
+        tag += f"-m{crop_margin:g}-{crop_fill}-w{fusion_weight_crop:g}"
+        # the second expert (SSD COCO on upscaled crops), its COCO class names in the same centred text space
+        self.ssd_weight = float(ssd_weight)
+        self.ssd = ssd if ssd is not None or ssd_weight <= 0 else SSDExpert(folder=folder)
+        self.coco_emb = self._centred(self._encode(self.ssd.names)) if self.ssd is not None else None
+        tag += f"-ssd{ssd_weight:g}t{self.ssd.tile}" if self.ssd is not None and ssd_weight > 0 else ""
         self.model_id = f"conse-efficientnet-lite3-top{top_k}{tag}+{encoder.model_id}"
+        #: the recipe a stored label prior must have been made with (its proposals' f are this embedder's f)
+        self.recipe = self.model_id
+        # training proposals' f for the prior adjustment, when stored for this very recipe
+        self.prior_f: np.ndarray | None = None
+        if prior_adjust:
+            stored = label_prior if label_prior is not None else load_label_prior()
+            if stored is not None and stored[1] == self.recipe:
+                self.prior_f = l2_normalize(stored[0])
+        #: the fused (unnormalised) ConSE vector of each proposal of the last ``embed_instances`` call
+        self.last_inputs = np.zeros((0, encoder.dim), dtype=np.float32)
+        self.last_ssd: np.ndarray | None = None
+
+    def _names_key(self, names: Sequence[str]) -> str:
+        return texts_key(self.encoder.model_id, [tpl.format(t) for tpl in self.templates for t in names])
 
     def _centred(self, emb: np.ndarray) -> np.ndarray:
         return l2_normalize(emb - self.mu)
@@ -451,30 +571,45 @@ class ConSEEmbedder:
         return l2_normalize(acc)
 
     def embed_text(self, texts: Sequence[str]) -> np.ndarray:
-        """Text embeddings in the space of f_vis: centred MiniLM, plus the CSLS hubness coordinate -r_c / BETA."""
-        e = self._centred(self._encode(list(texts)))
-        if not self.csls:
-            return e
-        # r_c: mean cosine of e_c to its K nearest neighbours in the other (visual) domain: the prior proposals'
-        # f with csls_visual (Conneau et al.'s r_S), else the ImageNet class-name embeddings ConSE mixes
-        ref = self.prior_f if self.prior_f is not None else self.class_emb
-        r = np.sort(e @ ref.T, axis=1)[:, -CSLS_K:].mean(axis=1)
-        return l2_normalize(np.hstack([e, (-r / HUB_BETA)[:, None]]))
+        """Text embeddings in the space of f_vis: MiniLM, centred on the ImageNet-name mean, unit norm."""
+        return self._centred(self._encode(list(texts)))
 
     def to_visual(self, f: np.ndarray) -> np.ndarray:
-        """Map a (fused) ConSE vector into the f_vis space (appends the hubness coordinate BETA)."""
-        f = l2_normalize(f)
-        if not self.csls:
-            return f
-        return l2_normalize(np.concatenate([f, [HUB_BETA]]).astype(np.float32))
+        """Map a (fused) ConSE vector into the f_vis space (unit norm)."""
+        return l2_normalize(f)
 
-    def probabilities(self, img: np.ndarray) -> np.ndarray:
-        """ImageNet class probabilities (1000,) of an RGB uint8 image (square-padded, resized to 280)."""
-        x = cv2.resize(square_pad(img), (CLASSIFIER_SIZE, CLASSIFIER_SIZE), interpolation=cv2.INTER_AREA)
-        self.interp.set_tensor(self._in, x[None].astype(np.uint8))
+    def label_log_prior(self, label_embeddings: np.ndarray, tau: float) -> np.ndarray | None:
+        """The prior adjustment b (one per label) for this vocabulary and tau: mean softmax(tau cos + b) over the
+        stored training proposals is uniform; None when no label prior is stored for this embedder's recipe."""
+        if self.prior_f is None:
+            return None
+        from .calibration import prior_adjustment
+
+        return prior_adjustment(self.prior_f @ l2_normalize(label_embeddings).T, tau)
+
+    def _prepare(self, img: np.ndarray, fill: np.ndarray | None) -> np.ndarray:
+        return cv2.resize(square_pad(img, fill), (CLASSIFIER_SIZE, CLASSIFIER_SIZE), interpolation=cv2.INTER_AREA)
+
+    def _classify(self, x: np.ndarray) -> np.ndarray:
+        self.interp.set_tensor(self._in, x[None])
         self.interp.invoke()
         q = self.interp.get_tensor(self._out)[0].astype(np.float32)
         return (q - self._out_zero) * self._out_scale
+
+    def probabilities(self, img: np.ndarray, fill: np.ndarray | None = None) -> np.ndarray:
+        """ImageNet class probabilities (1000,) of an RGB uint8 image (square-padded with ``fill``, black when
+        None, resized to 280)."""
+        return self._classify(self._prepare(img, fill))
+
+    def probabilities_batch(self, imgs: Sequence[np.ndarray],
+                            fills: Sequence[np.ndarray | None] | None = None) -> np.ndarray:
+        """(len(imgs), 1000) probabilities of all crops in one call: every crop prepared first, then the
+        classifier invoked per crop (its input has a fixed batch of 1; resize_tensor_input fails on this model)."""
+        out = np.zeros((len(imgs), len(self.class_names)), dtype=np.float32)
+        xs = [self._prepare(im, None if fills is None else fills[i]) for i, im in enumerate(imgs)]
+        for i, x in enumerate(xs):
+            out[i] = self._classify(x)
+        return out
 
     def conse(self, probs: np.ndarray) -> np.ndarray:
         """ConSE embedding normalize(sum_{top-T} p_i t~_i)."""
@@ -500,14 +635,70 @@ class ConSEEmbedder:
             f = l2_normalize(f) - self.mu_vis
         return f
 
+    def warm_up(self) -> None:
+        """One classifier pass (and one SSD pass) on a blank crop, so that the first frame is not slower."""
+        blank = np.zeros((CLASSIFIER_SIZE, CLASSIFIER_SIZE, 3), dtype=np.uint8)
+        self.probabilities(blank)
+        if self.ssd is not None:
+            self.ssd.scores([blank])
+
+    def ssd_conse(self, scores: np.ndarray) -> np.ndarray:
+        """The SSD expert's vector: max_k s_k * normalize(sum_{top-T} s_k t~_k) over the COCO class names
+        (zero when it detects nothing), so a weak detection weighs little."""
+        assert self.coco_emb is not None
+        if scores.max(initial=0.0) <= 0:
+            return np.zeros(self.encoder.dim, dtype=np.float32)
+        top = np.argsort(scores)[::-1][: self.top_k]
+        return float(scores.max()) * l2_normalize(scores[top] @ self.coco_emb[top])
+
+    def combine(self, f_img: np.ndarray, ssd_scores: np.ndarray | None) -> np.ndarray:
+        """Log-linear fusion of the two experts in the cosine space: (1 - a) normalize(f_img) + a f_ssd with
+        a = ``ssd_weight`` (tau cos(f, e_c) is then, up to the norm, (1 - a) tau cos(f_img, e_c) + a tau cos(f_ssd,
+        e_c): a weighted sum of the experts' logits); f_img unchanged without the SSD expert."""
+        if self.ssd_weight <= 0 or ssd_scores is None:
+            return f_img
+        return (1.0 - self.ssd_weight) * l2_normalize(f_img) + self.ssd_weight * self.ssd_conse(ssd_scores)
+
+    def crops(self, rgb: np.ndarray, prop: Proposal) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(box crop, masked crop, padding colour) of one proposal, as the classifier gets them."""
+        assert prop.mask is not None
+        crop, masked = crop_pair(rgb, prop.mask, prop.box_xyxy, margin=self.crop_margin, fill=self.crop_fill)
+        fill = None
+        if self.crop_fill == "mean":
+            x0, y0, x1, y1 = prop.box_xyxy
+            region = rgb[y0:y1, x0:x1]
+            fill = region.reshape(-1, 3).mean(axis=0).round().astype(np.uint8) if region.size else None
+        return crop, masked, fill
+
     def embed_instances(self, frame: Frame, proposals: list[Proposal], *, fusion_weight_crop: float,
                         labels: Sequence[str]) -> np.ndarray:
-        """f_vis = normalize(w f(crop) + (1 - w) f(masked crop)) per proposal (one crop skipped at w = 0 or 1)."""
-        out = np.zeros((len(proposals), self.dim), dtype=np.float32)
-        for i, prop in enumerate(proposals):
-            assert prop.mask is not None
-            crop, masked = crop_pair(frame.rgb, prop.mask, prop.box_xyxy, margin=self.crop_margin)
-            pc = self.probabilities(crop) if fusion_weight_crop > 0 else None
-            pm = self.probabilities(masked) if fusion_weight_crop < 1 else None
-            out[i] = self.to_visual(self.fused(pc, pm, fusion_weight_crop))
-        return out
+        """f_vis = normalize(w f(crop) + (1 - w) f(masked crop)) per proposal (one crop skipped at w = 0 or 1);
+        all crops of the frame are classified in one ``probabilities_batch`` call."""
+        w = fusion_weight_crop
+        imgs: list[np.ndarray] = []
+        fills: list[np.ndarray | None] = []
+        ssd_imgs: list[np.ndarray] = []
+        for prop in proposals:
+            crop, masked, fill = self.crops(frame.rgb, prop)
+            if self.ssd is not None:
+                ssd_imgs.append(square_pad(crop, fill))
+            if w > 0:
+                imgs.append(crop)
+                fills.append(fill)
+            if w < 1:
+                imgs.append(masked)
+                fills.append(fill)
+        probs = self.probabilities_batch(imgs, fills) if imgs else np.zeros((0, len(self.class_names)), np.float32)
+        per = int(w > 0) + int(w < 1)
+        raw = np.zeros((len(proposals), self.encoder.dim), dtype=np.float32)
+        for i in range(len(proposals)):
+            pc = probs[per * i] if w > 0 else None
+            pm = probs[per * i + per - 1] if w < 1 else None
+            raw[i] = self.fused(pc, pm, w)
+        ssd_scores = self.ssd.scores(ssd_imgs) if self.ssd is not None else None
+        self.last_ssd = ssd_scores
+        if ssd_scores is not None and self.ssd_weight > 0:
+            raw = np.stack([self.combine(raw[i], ssd_scores[i]) for i in range(len(raw))]) if len(raw) else raw
+        self.last_inputs = raw
+        self.last_probs = (probs, per)  # the crops' probabilities (box crop first), for the benchmarks
+        return l2_normalize(raw) if len(raw) else np.zeros((0, self.dim), dtype=np.float32)

@@ -170,6 +170,7 @@ def run(cfg: PerceptionConfig) -> None:
     log = logging.getLogger("scout.perception")
     t0 = time.monotonic()
     perceiver = build_perceiver(cfg)
+    perceiver.warm_up()
     log.info("backend ready", extra=kv(backend=cfg.backend, model_id=perceiver.embedder.model_id,
                                        labels=len(perceiver.labels), vocabulary_id=perceiver.vocabulary_id,
                                        tau=perceiver.params.tau, load_s=round(time.monotonic() - t0, 2)))

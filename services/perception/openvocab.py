@@ -23,7 +23,7 @@ import numpy as np
 
 from common.messages import Frame
 
-from .core import Proposal, crop_pair
+from .core import Proposal, crop_pair, square_pad
 from .text import l2_normalize
 
 
@@ -151,14 +151,24 @@ class ClipEmbedder:
             f = self.comp.model.get_text_features(**tok)
         return l2_normalize(f.float().cpu().numpy())
 
-    def embed_images(self, images: list[np.ndarray]) -> np.ndarray:
-        """CLIP image features of RGB uint8 images."""
-        import torch
+    def pixel_values(self, images: list[np.ndarray]):  # type: ignore[no-untyped-def]
+        """CLIP's input tensor of RGB uint8 images, each square-padded first (with its own mean colour): CLIP's
+        image processor resizes the shortest side and centre-crops, which would cut off the ends of a tall or wide
+        crop (a bottle, a lying book); a square reaches the model whole."""
         from PIL import Image
 
-        pix = self.comp.processor.image_processor([Image.fromarray(im) for im in images], return_tensors="pt")
+        padded = [square_pad(im, im.reshape(-1, 3).mean(axis=0).round().astype(np.uint8) if im.size else None)
+                  for im in images]
+        return self.comp.processor.image_processor([Image.fromarray(im) for im in padded],
+                                                   return_tensors="pt")["pixel_values"]
+
+    def embed_images(self, images: list[np.ndarray]) -> np.ndarray:
+        """CLIP image features of RGB uint8 images (square-padded, see ``pixel_values``)."""
+        import torch
+
+        pix = self.pixel_values(images)
         with torch.inference_mode():
-            f = self.comp.model.get_image_features(pixel_values=pix["pixel_values"].to(self.device))
+            f = self.comp.model.get_image_features(pixel_values=pix.to(self.device))
         return l2_normalize(f.float().cpu().numpy())
 
     def embed_instances(self, frame: Frame, proposals: list[Proposal], *, fusion_weight_crop: float,
@@ -167,7 +177,7 @@ class ClipEmbedder:
         crops, masked = [], []
         for p in proposals:
             assert p.mask is not None
-            c, m = crop_pair(frame.rgb, p.mask, p.box_xyxy)
+            c, m = crop_pair(frame.rgb, p.mask, p.box_xyxy, fill="mean")
             crops.append(c)
             masked.append(m)
         f = self.embed_images(crops + masked)

@@ -14,6 +14,8 @@ import numpy as np
 ASSETS = Path(__file__).resolve().parent / "assets"
 TOKENIZER_PATH = ASSETS / "minilm_tokenizer.json"
 MODEL_ID = "all-MiniLM-L6-v2-onnx-int8"
+#: texts per ONNX call (length-sorted, so that little padding is computed)
+ENCODE_BATCH = 64
 
 
 def l2_normalize(x: np.ndarray, *, axis: int = -1) -> np.ndarray:
@@ -52,16 +54,21 @@ class MiniLMEncoder:
         """Unit embeddings of ``texts``, (len(texts), 384) float32; repeated texts come from a cache."""
         missing = [t for t in dict.fromkeys(texts) if t not in self._cache]
         if missing:
-            enc = self._tok.encode_batch(list(missing))
-            ids = np.array([e.ids for e in enc], dtype=np.int64)
-            attn = np.array([e.attention_mask for e in enc], dtype=np.int64)
-            (hidden,) = self._session.run(
-                None, {"input_ids": ids, "attention_mask": attn, "token_type_ids": np.zeros_like(ids)}
-            )
-            m = attn[:, :, None].astype(np.float32)
-            pooled = (hidden * m).sum(axis=1) / np.maximum(m.sum(axis=1), 1e-9)
-            for t, v in zip(missing, l2_normalize(pooled), strict=True):
-                self._cache[t] = v
+            # length-sorted batches: each batch is padded to its own longest text only
+            enc_all = self._tok.encode_batch(list(missing))
+            order = sorted(range(len(missing)), key=lambda i: sum(enc_all[i].attention_mask))
+            for start in range(0, len(order), ENCODE_BATCH):
+                chunk = [missing[i] for i in order[start: start + ENCODE_BATCH]]
+                enc = self._tok.encode_batch(chunk)
+                ids = np.array([e.ids for e in enc], dtype=np.int64)
+                attn = np.array([e.attention_mask for e in enc], dtype=np.int64)
+                (hidden,) = self._session.run(
+                    None, {"input_ids": ids, "attention_mask": attn, "token_type_ids": np.zeros_like(ids)}
+                )
+                m = attn[:, :, None].astype(np.float32)
+                pooled = (hidden * m).sum(axis=1) / np.maximum(m.sum(axis=1), 1e-9)
+                for t, v in zip(chunk, l2_normalize(pooled), strict=True):
+                    self._cache[t] = v
         if not texts:
             return np.zeros((0, self.dim), dtype=np.float32)
         return np.stack([self._cache[t] for t in texts]).astype(np.float32)

@@ -80,3 +80,27 @@ def test_clip_embedder_reads_its_logit_scale(tiny_openvocab_stack) -> None:  # t
     init = float(emb.comp.model.config.logit_scale_init_value)
     assert emb.logit_scale == pytest.approx(math.exp(init), rel=1e-5)
     assert emb.logit_scale == pytest.approx(1 / 0.07, rel=1e-3)
+
+
+def test_prior_adjustment_cancels_a_label_offset_exactly() -> None:
+    from services.perception.calibration import prior_adjustment
+
+    # every instance has the same cosines d: mean q is uniform iff tau d + b is constant, so b = -tau (d - mean d)
+    d = np.array([0.30, 0.10, 0.05, 0.20])
+    b = prior_adjustment(np.tile(d, (7, 1)), 10.0)
+    assert np.allclose(b, -10.0 * (d - d.mean()), atol=1e-4)
+
+
+def test_prior_adjustment_makes_the_mean_belief_uniform() -> None:
+    from services.perception.calibration import prior_adjustment, softmax_rows
+
+    rng = np.random.default_rng(0)
+    s = rng.normal(0.0, 0.1, (300, 5))
+    s[:, 2] += 0.15  # label 2 is a sink: it wins most rows before the adjustment
+    before = softmax_rows(8.0 * s)
+    assert np.bincount(before.argmax(axis=1), minlength=5)[2] > 150
+    b = prior_adjustment(s, 8.0)
+    after = softmax_rows(8.0 * s + b)
+    assert np.allclose(after.mean(axis=0), 0.2, atol=1e-5)
+    assert b[2] == b.min() and abs(float(b.sum())) < 1e-4
+

@@ -137,3 +137,94 @@ def test_dbscan_border_points_join_a_core_neighbours_cluster() -> None:
     labels = dbscan_labels(np.vstack([chain, far]), eps_m=0.015, min_points=3)
     assert (labels[:5] == labels[0]).all() and labels[0] >= 0
     assert (labels[5:] == -1).all()
+
+
+def test_crop_pair_fills_with_the_box_mean_colour() -> None:
+    rgb = np.zeros((6, 8, 3), np.uint8)
+    rgb[1:4, 2:5] = [90, 30, 60]
+    rgb[1, 2] = [0, 0, 0]  # outside the mask, inside the box
+    mask = np.zeros((6, 8), bool)
+    mask[1:4, 2:5] = True
+    mask[1, 2] = False
+    _, masked = crop_pair(rgb, mask, (2, 1, 5, 4), fill="mean")
+    want = np.round(np.array([90, 30, 60]) * 8 / 9).astype(int).tolist()  # 8 of 9 box pixels coloured
+    assert masked[0, 0].tolist() == want and masked[1, 1].tolist() == [90, 30, 60]
+    with pytest.raises(ValueError, match="fill"):
+        crop_pair(rgb, mask, (2, 1, 5, 4), fill="blue")
+
+
+def test_square_pad_uses_the_fill_colour() -> None:
+    from services.perception.core import square_pad
+
+    out = square_pad(np.full((2, 4, 3), 7, np.uint8), fill=[1, 2, 3])
+    assert out.shape == (4, 4, 3) and out[0, 0].tolist() == [1, 2, 3] and out[1, 0].tolist() == [7, 7, 7]
+
+
+def test_in_frame_belief_adds_the_label_bias() -> None:
+    q = in_frame_belief(np.array([1.0, 0.0]), np.array([[1.0, 0.0], [0.0, 1.0]]), tau=2.0, bias=np.array([0.0, 2.0]))
+    assert q[0, 0] == pytest.approx(0.5, abs=1e-6)  # 2 * 1 + 0 against 2 * 0 + 2
+
+
+def _square(h: int, w: int, y0: int, x0: int, n: int) -> np.ndarray:
+    m = np.zeros((h, w), bool)
+    m[y0: y0 + n, x0: x0 + n] = True
+    return m
+
+
+def test_view_quality_border_area_and_occlusion() -> None:
+    from services.perception.core import view_quality
+
+    g_area = 1.0 - math.exp(-1600 / 800)  # a 40 x 40 mask
+    depth = np.full((100, 120), 2.0, np.float32)
+    # fully inside, background at the same depth (no depth edge): only the area factor
+    assert view_quality(_square(100, 120, 30, 40, 40), depth) == pytest.approx(g_area, abs=1e-6)
+    # cut by the left image border: 40 of its 156 contour pixels lie on the border
+    assert view_quality(_square(100, 120, 30, 0, 40), depth) == pytest.approx((1 - 40 / 156) * g_area, abs=1e-6)
+    # something nearer (1.5 m) right of it: its right column (40 of 156 contour pixels) is occluded
+    near = depth.copy()
+    near[:, 80:] = 1.5
+    assert view_quality(_square(100, 120, 30, 40, 40), near) == pytest.approx((1 - 40 / 156) * g_area, abs=1e-6)
+    # the background behind (3 m) does not occlude; no depth (0) is no evidence either
+    far = depth.copy()
+    far[:, 80:] = 3.0
+    far[:, :40] = 0.0
+    assert view_quality(_square(100, 120, 30, 40, 40), far) == pytest.approx(g_area, abs=1e-6)
+    # a smaller mask scores lower, an empty one 0, and the value stays in [0, 1]
+    assert view_quality(_square(100, 120, 30, 40, 10), depth) < 0.2
+    assert view_quality(np.zeros((100, 120), bool), depth) == 0.0
+    whole = np.ones((100, 120), bool)
+    assert 0.0 <= view_quality(whole, depth) <= 1.0 and view_quality(whole, depth) == pytest.approx(0.0)
+
+
+class _BiasedEmbedder:
+    """Every instance embeds to e_0 (label 0's text embedding); the prior adjustment favours label 1 by 3 nats."""
+
+    model_id = "stub"
+    dim = 2
+
+    def embed_text(self, texts):  # type: ignore[no-untyped-def]
+        return np.eye(2, dtype=np.float32)[: len(texts)] if len(texts) > 1 else np.array([[1.0, 0.0]], np.float32)
+
+    def embed_instances(self, frame, proposals, *, fusion_weight_crop, labels):  # type: ignore[no-untyped-def]
+        return np.tile(np.array([1.0, 0.0], np.float32), (len(proposals), 1))
+
+    def label_log_prior(self, label_embeddings, tau):  # type: ignore[no-untyped-def]
+        return np.array([0.0, 3.0], np.float32)
+
+
+def test_perceiver_publishes_and_applies_the_label_prior() -> None:
+    from services.perception.core import Perceiver, PipelineParams
+    from services.perception.embedded import DepthProposer
+
+    prop = DepthProposer(min_mask_pixels=40, max_instance_extent_m=0.9, max_depth_m=8.0)
+    p = Perceiver(backend="embedded", labels=["a", "b"], detector=prop, segmenter=prop, embedder=_BiasedEmbedder(),
+                  params=PipelineParams(tau=2.0, min_mask_pixels=40, min_points=5))
+    voc = p.vocabulary()
+    assert voc.label_log_prior is not None and voc.label_log_prior.tolist() == [0.0, 3.0]
+    frame, _ = synthetic_frame(width=160, height=120)
+    obs = p.process(frame).observations
+    assert obs
+    want = math.exp(3.0) / (math.exp(2.0) + math.exp(3.0))  # softmax(2 * [1, 0] + [0, 3])
+    for o in obs:
+        assert o.label == "b" and float(o.label_scores[1]) == pytest.approx(want, rel=1e-5)
+        assert 0.0 < o.view_quality <= 1.0

@@ -74,18 +74,6 @@ def test_conse_of_a_one_hot_is_the_class_embedding(conse: ConSEEmbedder) -> None
     assert float(e[0] @ f) > float(e[1] @ f)
 
 
-def test_csls_coordinate_gives_cosine_minus_hubness(conse: ConSEEmbedder) -> None:
-    from services.perception.embedded import CSLS_K, HUB_BETA
-
-    f = conse.class_emb[5]
-    e_aug = conse.embed_text(["lamp"])[0]
-    e = conse._centred(conse.encoder.encode(["lamp"]))[0]
-    r = np.sort(conse.class_emb @ e)[-CSLS_K:].mean()
-    want = (float(f @ e) - r) / (np.sqrt(1 + HUB_BETA**2) * np.sqrt(1 + (r / HUB_BETA) ** 2))
-    assert float(conse.to_visual(f) @ e_aug) == pytest.approx(want, abs=1e-5)
-    assert e_aug.shape == (conse.encoder.dim + 1,) and np.linalg.norm(e_aug) == pytest.approx(1.0, abs=1e-5)
-
-
 def test_conse_mixes_top_k_by_probability(conse: ConSEEmbedder) -> None:
     p = np.zeros(len(conse.class_names), np.float32)
     p[[10, 20, 30, 40]] = [0.4, 0.3, 0.2, 0.1]  # top-3 keeps 10, 20, 30
@@ -202,18 +190,6 @@ def test_mean_visual_calibration_subtracts_the_prior_mean(encoder) -> None:  # t
     assert np.allclose(l2_normalize(e.fused(p, p, 0.75)), want, atol=1e-5)
 
 
-def test_visual_csls_penalises_labels_near_many_proposals(encoder) -> None:  # type: ignore[no-untyped-def]
-    from services.perception.embedded import CSLS_K, HUB_BETA
-
-    e = ConSEEmbedder(encoder=encoder, top_k=3, csls_visual=True, visual_prior=_prior(10, 20))
-    assert e.prior_f is not None and e.prior_f.shape == (2, encoder.dim)
-    e_plain = e._centred(e._encode(["lamp"]))[0]
-    r = float(np.sort(e.prior_f @ e_plain)[-CSLS_K:].mean())  # K > 2: the mean over both proposals
-    assert r == pytest.approx(float((e.class_emb[10] + e.class_emb[20]) @ e_plain) / 2, abs=1e-5)
-    want = np.concatenate([e_plain, [-r / HUB_BETA]])
-    assert np.allclose(e.embed_text(["lamp"])[0], want / np.linalg.norm(want), atol=1e-5)
-
-
 def test_prompt_templates_average_the_template_sentences(conse: ConSEEmbedder) -> None:
     import copy
 
@@ -222,7 +198,6 @@ def test_prompt_templates_average_the_template_sentences(conse: ConSEEmbedder) -
     # a shallow copy with the templates switched on (the 1000 ImageNet names need not be re-encoded for this)
     e = copy.copy(conse)
     e.templates = PROMPT_TEMPLATES
-    e.csls = False
     acc = sum(conse.encoder.encode([t.format("mug")])[0] for t in PROMPT_TEMPLATES)
     want = l2_normalize(l2_normalize(acc) - e.mu)
     assert np.allclose(e.embed_text(["mug"])[0], want, atol=1e-5)
@@ -235,3 +210,99 @@ def test_visual_calibration_is_validated() -> None:
     with pytest.raises(ValueError, match="visual_calibration"):
         PerceptionConfig(visual_calibration="zscore")
     assert PerceptionConfig().drop_wall_fragments and PerceptionConfig().visual_calibration == "none"
+
+
+def test_f_vis_and_label_embeddings_are_plain_unit_vectors_of_the_text_space(conse: ConSEEmbedder) -> None:
+    # no extra (hubness) coordinate: cos(f_vis, e_c) is the ConSE cosine itself, the same for every label
+    f = conse.class_emb[5]
+    e = conse.embed_text(["lamp", "canister"])
+    plain = conse._centred(conse.encoder.encode(["lamp", "canister"]))
+    assert e.shape == (2, conse.encoder.dim) and conse.dim == conse.encoder.dim
+    assert np.allclose(conse.to_visual(f) @ e.T, f @ plain.T, atol=1e-5)
+
+
+def test_stored_tables_match_the_default_recipe(encoder) -> None:  # type: ignore[no-untyped-def]
+    """The shipped ImageNet-name table and label prior are the default embedder's (a recipe change without
+    refitting, bench/perception.py --fit-embedded, fails here)."""
+    from services.perception.backends import build_perceiver
+    from services.perception.config import PerceptionConfig
+    from services.perception.embedded import NAMES_CACHE_PATH, cached_text_embeddings, models_dir
+
+    lines = [ln.strip() for ln in (models_dir() / "efficientnet_labels.txt").read_text().splitlines() if ln.strip()]
+    p = build_perceiver(PerceptionConfig(), encoder=encoder)
+    e = p.embedder
+    assert isinstance(e, ConSEEmbedder)
+    table = cached_text_embeddings(e._names_key(lines), NAMES_CACHE_PATH)
+    assert table is not None and table.shape == (1000, encoder.dim)
+    assert np.allclose(table[[0, 409, 999]], encoder.encode([lines[0], lines[409], lines[999]]), atol=2e-3)
+    assert e.prior_f is not None and len(e.prior_f) > 500
+    b = p.vocabulary().label_log_prior
+    assert b is not None and b.shape == (len(p.labels),) and np.abs(b).max() > 0.1
+
+
+def test_no_label_is_a_sink_on_uninformative_inputs(encoder) -> None:  # type: ignore[no-untyped-def]
+    """No label of the default vocabulary may win more than MAX_SHARE (20 labels: 5% each if even):
+    - of uninformative inputs, random ImageNet distributions (Dirichlet(0.1) over the 1000 classes) through the
+      ConSE scoring itself (b = 0): the former CSLS coordinate, a per-label temperature, made canister win 19.5%
+      and stapler 18% of them;
+    - of the stored unlabelled training proposals with the fitted prior adjustment b (mean belief uniform there
+      does not by itself bound any label's argmax share).
+    With b, random inputs unlike any rendered crop favour the labels rare on rendered crops (toy ~28%): b is a
+    correction for the proposal distribution, not for arbitrary inputs (docs/perception.md)."""
+    from services.perception.backends import build_perceiver
+    from services.perception.config import PerceptionConfig
+    from services.perception.core import in_frame_belief
+
+    max_share = 0.15
+    p = build_perceiver(PerceptionConfig(), encoder=encoder)
+    e = p.embedder
+    assert isinstance(e, ConSEEmbedder) and e.prior_f is not None
+    rng = np.random.default_rng(0)
+    probs = rng.dirichlet(np.full(1000, 0.1), size=400).astype(np.float32)
+    f = np.stack([e.to_visual(e.conse(pr)) for pr in probs])
+    for name, x, b in (("random ImageNet distributions", f, None),
+                       ("training proposals", e.prior_f, p.label_log_prior)):
+        q = in_frame_belief(x, p.label_embeddings, p.params.tau, b)
+        share = np.bincount(q.argmax(axis=1), minlength=len(p.labels)) / len(q)
+        worst = int(share.argmax())
+        assert share[worst] <= max_share, f"{p.labels[worst]} wins {share[worst]:.1%} of the {name}"
+
+
+def test_batched_probabilities_equal_one_at_a_time(conse: ConSEEmbedder) -> None:
+    rng = np.random.default_rng(1)
+    imgs = [rng.integers(0, 255, (30 + 7 * i, 50, 3), dtype=np.uint8) for i in range(3)]
+    fills = [None, np.array([10, 200, 30], np.uint8), None]
+    batch = conse.probabilities_batch(imgs, fills)
+    assert batch.shape == (3, 1000)
+    for i in range(3):
+        assert np.allclose(batch[i], conse.probabilities(imgs[i], fills[i]))
+    # the fill reaches the classifier (padding of a 37 x 50 crop)
+    assert not np.allclose(conse.probabilities(imgs[1], fills[1]), conse.probabilities(imgs[1]))
+
+
+def test_ssd_expert_names_an_upscaled_rendered_mug_a_cup(encoder) -> None:  # type: ignore[no-untyped-def]
+    """A 72 x 59 crop of a rendered mug (train scene train-02, view 0): upscaled to a 150 x 150 mosaic cell of
+    SSD's 300 x 300 input the COCO detector calls it a cup; the same mug at its size in a 640 x 480 frame shrunk to
+    300 x 300 is not found. The expert's vector then scores a cup-like label of the default vocabulary highest."""
+    from pathlib import Path
+
+    import cv2
+
+    from services.perception.config import DEFAULT_VOCABULARY
+    from services.perception.core import square_pad
+    from services.perception.embedded import SSDExpert
+
+    crop = cv2.cvtColor(cv2.imread(str(Path(__file__).parent / "data" / "mug_crop.png")), cv2.COLOR_BGR2RGB)
+    assert crop.shape[:2] == (59, 72)
+    ssd = SSDExpert()
+    fill = crop.reshape(-1, 3).mean(axis=0).round().astype(np.uint8)
+    s = ssd.scores([square_pad(crop, fill)])[0]
+    assert ssd.names[int(s.argmax())] == "cup" and s.max() > 0.5
+    frame = np.empty((480, 640, 3), np.uint8)
+    frame[:] = fill
+    frame[200:259, 300:372] = crop
+    assert ssd.scores([cv2.resize(frame, (300, 300))])[0][ssd.names.index("cup")] < 0.3
+    e = ConSEEmbedder(encoder=encoder, ssd=ssd, ssd_weight=0.5, prior_adjust=False)
+    labels = list(DEFAULT_VOCABULARY)
+    best = labels[int(np.argmax(e.embed_text(labels) @ l2_normalize(e.ssd_conse(s))))]
+    assert best in ("cup", "mug")
