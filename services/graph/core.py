@@ -215,6 +215,17 @@ class ObjectNode:
         return np.array([math.atan2(e.camera_y_m - c[1], e.camera_x_m - c[0]) for e in self.evidence],
                         dtype=np.float64)
 
+    def evidence_entropy(self) -> float:
+        """Entropy of what the node's views say: the weighted mean of their q (of the paper's product when no view
+        carries weight). With the paper's belief that is the belief itself; with the Dirichlet belief it is not the
+        published label probability, which stays flat until several views agree (a merge test on it would call
+        every new node a fragment)."""
+        n = len(self.log_belief)
+        wq = self.weighted_q(n)
+        if (self.folded_log_q is None and not self.evidence) or wq.sum() <= 0:
+            return self.entropy
+        return shannon_entropy(wq / wq.sum())
+
     @property
     def existence(self) -> float:
         """P(real) from the existence log-odds."""

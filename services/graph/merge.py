@@ -11,7 +11,8 @@ The routes (``duplicate_rule``):
 3. boxes overlap (IoU >= merge_min_iou) and ``point_overlap`` >= merge_strong_point_overlap, whatever the
    embeddings: two label hypotheses of one object (their evidence is then united, so the labels are evidence);
 4. containment as in 2, ``point_overlap`` >= merge_fragment_point_overlap and the fragment's (the smaller box's)
-   belief entropy >= merge_fragment_min_entropy, whatever the embeddings: a poor partial view.
+   evidence entropy (``ObjectNode.evidence_entropy``: what its views say, whatever the belief model)
+   >= merge_fragment_min_entropy, whatever the embeddings: a poor partial view.
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ def is_duplicate(a: ObjectNode, b: ObjectNode, p: PsggParams) -> bool:
                               *thicken(b.box_min, b.box_max, p.point_voxel_m))
     agree = (cosine(a.f_vis, b.f_vis) >= p.merge_min_vis_cos and cosine(a.f_text, b.f_text) >= p.merge_min_text_cos)
     return duplicate_rule(iou=iou, contain=contain, agree=agree, overlap=lambda: point_overlap(a, b, p),
-                          fragment_entropy=lambda: fragment(a, b).entropy, p=p)
+                          fragment_entropy=lambda: fragment(a, b).evidence_entropy(), p=p)
 
 
 def duplicate_of(a: ObjectNode, nodes: Sequence[ObjectNode], p: PsggParams) -> ObjectNode | None:
@@ -99,6 +100,6 @@ def duplicate_of(a: ObjectNode, nodes: Sequence[ObjectNode], p: PsggParams) -> O
         b = others[int(k)]
         if duplicate_rule(iou=float(iou[k]), contain=float(contain[k]), agree=bool(agree[k]),
                           overlap=lambda b=b: point_overlap(a, b, p),
-                          fragment_entropy=lambda b=b: fragment(a, b).entropy, p=p):
+                          fragment_entropy=lambda b=b: fragment(a, b).evidence_entropy(), p=p):
             return b
     return None
