@@ -216,10 +216,8 @@ class ObjectNode:
                         dtype=np.float64)
 
     def evidence_entropy(self) -> float:
-        """Entropy of what the node's views say: the weighted mean of their q (of the paper's product when no view
-        carries weight). With the paper's belief that is the belief itself; with the Dirichlet belief it is not the
-        published label probability, which stays flat until several views agree (a merge test on it would call
-        every new node a fragment)."""
+        """Entropy of what the node's views say: the weighted mean of their q (the belief's entropy when no view
+        carries weight)."""
         n = len(self.log_belief)
         wq = self.weighted_q(n)
         if (self.folded_log_q is None and not self.evidence) or wq.sum() <= 0:

@@ -11,8 +11,7 @@ The routes (``duplicate_rule``):
 3. boxes overlap (IoU >= merge_min_iou) and ``point_overlap`` >= merge_strong_point_overlap, whatever the
    embeddings: two label hypotheses of one object (their evidence is then united, so the labels are evidence);
 4. containment as in 2, ``point_overlap`` >= merge_fragment_point_overlap and the fragment's (the smaller box's)
-   evidence entropy (``ObjectNode.evidence_entropy``: what its views say, whatever the belief model)
-   >= merge_fragment_min_entropy, whatever the embeddings: a poor partial view.
+   ``fragment_entropy`` >= merge_fragment_min_entropy, whatever the embeddings: a poor partial view.
 """
 
 from __future__ import annotations
@@ -32,6 +31,13 @@ if TYPE_CHECKING:
 def fragment(a: ObjectNode, b: ObjectNode) -> ObjectNode:
     """The node with the smaller box (the candidate fragment of the other)."""
     return a if float(np.prod(a.box_max - a.box_min)) <= float(np.prod(b.box_max - b.box_min)) else b
+
+
+def fragment_entropy(node: ObjectNode, p: PsggParams) -> float:
+    """How little a node's own evidence names a label: its belief's entropy with the paper's belief; with the
+    Dirichlet belief the entropy of what its views say (``ObjectNode.evidence_entropy``), since the published label
+    probability stays flat until several views agree (a test on it would call every new node a fragment)."""
+    return node.entropy if p.belief == "paper" else node.evidence_entropy()
 
 
 def point_overlap(a: ObjectNode, b: ObjectNode, p: PsggParams) -> float:
@@ -68,7 +74,7 @@ def is_duplicate(a: ObjectNode, b: ObjectNode, p: PsggParams) -> bool:
                               *thicken(b.box_min, b.box_max, p.point_voxel_m))
     agree = (cosine(a.f_vis, b.f_vis) >= p.merge_min_vis_cos and cosine(a.f_text, b.f_text) >= p.merge_min_text_cos)
     return duplicate_rule(iou=iou, contain=contain, agree=agree, overlap=lambda: point_overlap(a, b, p),
-                          fragment_entropy=lambda: fragment(a, b).evidence_entropy(), p=p)
+                          fragment_entropy=lambda: fragment_entropy(fragment(a, b), p), p=p)
 
 
 def duplicate_of(a: ObjectNode, nodes: Sequence[ObjectNode], p: PsggParams) -> ObjectNode | None:
@@ -100,6 +106,6 @@ def duplicate_of(a: ObjectNode, nodes: Sequence[ObjectNode], p: PsggParams) -> O
         b = others[int(k)]
         if duplicate_rule(iou=float(iou[k]), contain=float(contain[k]), agree=bool(agree[k]),
                           overlap=lambda b=b: point_overlap(a, b, p),
-                          fragment_entropy=lambda b=b: fragment(a, b).evidence_entropy(), p=p):
+                          fragment_entropy=lambda b=b: fragment_entropy(fragment(a, b), p), p=p):
             return b
     return None
