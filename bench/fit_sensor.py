@@ -43,7 +43,7 @@ from services.perception.text import MiniLMEncoder
 from services.sim.scenario import load_scenario
 from services.sim.world import World
 
-GRID = {"eta_0": (3.0, 4.0, 5.0), "rho": (0.3, 0.6, 0.9), "persist": (0.3, 0.6, 0.9)}
+GRID = {"eta_0": (1.5, 2.5, 3.5), "rho": (0.3, 0.6, 0.9), "persist": (0.4, 0.7, 1.0)}
 NEAR_RAD = math.pi / 4
 
 
@@ -168,14 +168,26 @@ def main() -> None:
     ap.add_argument("--scenes", nargs="+", required=True, help="TRAIN scene files")
     ap.add_argument("--views", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cache", default="", help="JSON of embedded's rows: written after the first run, then reused")
     args = ap.parse_args()
     t0 = time.perf_counter()
     encoder = MiniLMEncoder()
     data = render_views(args.scenes, args.views, args.seed)
-    emb = {name: build_perceiver(PerceptionConfig(backend="embedded", vocabulary=vocab), encoder=encoder)
-           for name, vocab, _gt, _r in data}
-    q_rows: list = []
-    target = error_stats(label_rows(emb, data, backend="embedded", q_out=q_rows))
+    cache = Path(args.cache) if args.cache else None
+    if cache is not None and cache.exists():
+        saved = json.loads(cache.read_text())
+        rows = [tuple(r) for r in saved["rows"]]
+        q_rows = [(n, o, b, np.array(q), t) for n, o, b, q, t in saved["q_rows"]]
+        print(f"embedded rows from {cache}", flush=True)
+    else:
+        emb = {name: build_perceiver(PerceptionConfig(backend="embedded", vocabulary=vocab), encoder=encoder)
+               for name, vocab, _gt, _r in data}
+        q_rows = []
+        rows = label_rows(emb, data, backend="embedded", q_out=q_rows)
+        if cache is not None:
+            cache.write_text(json.dumps({"rows": rows, "q_rows": [(n, o, b, q.tolist(), t)
+                                                                  for n, o, b, q, t in q_rows]}))
+    target = error_stats(rows)  # type: ignore[arg-type]
     print(f"embedded on {len(data)} train scenes x {args.views} views: " + json.dumps(target), flush=True)
     kappa = fit_kappa(q_rows, seed=args.seed)
     print(f"evidence_per_view: kappa {kappa['kappa']} on {kappa['cases']} view prefixes", flush=True)

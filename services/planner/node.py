@@ -20,6 +20,7 @@ from common import keys as K
 from common.bus import Node
 from common.fileio import atomic_write_bytes
 from common.log import kv
+from common.memory import node_trimmer
 from common.messages import (
     Goal,
     GoalResult,
@@ -345,7 +346,7 @@ def run(cfg: PlannerConfig) -> None:
         if cfg.autostart:
             svc.commands.put(MissionCommand(command="start", mission_id=cfg.mission_id, method=cfg.method,
                                             max_observations=cfg.max_observations))
-        node.spin()
+        node.spin(tick=node_trimmer(node).tick)  # freed receive buffers go back to the OS (common/memory.py)
         svc.abort.set()
         svc.worker.join(timeout=5.0)
         if svc.worker.is_alive():

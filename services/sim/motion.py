@@ -16,6 +16,7 @@ import numpy as np
 
 from common.geometry import wrap_angle
 from common.messages import BasePose, OccupancyMap
+from common.occupancy import footprint_blocked
 
 SQRT2 = math.sqrt(2.0)
 
@@ -34,19 +35,6 @@ class MoveOutcome:
     path_length_m: float
 
 
-def inflate(occupied: np.ndarray, radius_cells: float) -> np.ndarray:
-    """Cells within ``radius_cells`` of an occupied cell (a disc dilation)."""
-    out = occupied.copy()
-    r = math.ceil(radius_cells)
-    h, w = occupied.shape
-    for dy in range(-r, r + 1):
-        for dx in range(-r, r + 1):
-            if (dx or dy) and dx * dx + dy * dy <= radius_cells * radius_cells:
-                src = occupied[max(0, -dy) : h - max(0, dy), max(0, -dx) : w - max(0, dx)]
-                out[max(0, dy) : h - max(0, -dy), max(0, dx) : w - max(0, -dx)] |= src
-    return out
-
-
 class Navigator:
     """Reachability and paths for a round robot of ``footprint_radius_m`` on an ``OccupancyMap``.
 
@@ -57,10 +45,9 @@ class Navigator:
                  tolerance_yaw_rad: float = math.radians(6.0), seed: int = 0) -> None:
         self.map = occupancy
         self.res = occupancy.resolution_m
-        grid = np.asarray(occupancy.grid)
-        blocked = (grid >= occupancy.occupied_threshold) | (grid < 0)
-        # A cell is free for the base centre when no blocked cell lies within the footprint radius.
-        self.blocked = inflate(blocked, footprint_radius_m / self.res)
+        # A cell is free for the base centre when no blocked cell lies within the footprint radius: the same rule the
+        # planner checks its candidates with (common/occupancy.py).
+        self.blocked = footprint_blocked(occupancy, footprint_radius_m)
         self.footprint_radius_m = footprint_radius_m
         self.tolerance_xy_m = tolerance_xy_m
         self.tolerance_yaw_rad = tolerance_yaw_rad

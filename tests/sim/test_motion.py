@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from common.messages import BasePose, OccupancyMap
-from services.sim.motion import Navigator, inflate
+from common.occupancy import inflate
+from services.sim.motion import Navigator
 
 
 def room(n: int = 40, res: float = 0.1) -> OccupancyMap:
