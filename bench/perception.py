@@ -545,7 +545,7 @@ def fit_embedded(args: argparse.Namespace) -> None:
     from scipy.optimize import minimize_scalar
 
     from services.perception.calibration import prior_adjustment, temperature_nll
-    from services.perception.embedded import LABEL_PRIOR_PATH, NAMES_CACHE_PATH
+    from services.perception.embedded import LABEL_PRIOR_PATH, NAMES_CACHE_PATH, save_label_prior
 
     args.eval_frames = args.fit_embedded
     args.collect = True
@@ -611,8 +611,7 @@ def fit_embedded(args: argparse.Namespace) -> None:
     if not args.dry_run:
         cmd = f"bench/perception.py --fit-embedded {args.fit_embedded} " + " ".join(f"--set {s}" for s in
                                                                                     parse_overrides_raw(args))
-        np.savez_compressed(LABEL_PRIOR_PATH, f=F.astype(np.float16), recipe=np.array(emb.recipe),  # type: ignore
-                            command=np.array(cmd.strip()))
+        save_label_prior(F, emb.recipe, cmd.strip())  # type: ignore[attr-defined]
         lines = [ln.strip() for ln in (models_dir_path() / "efficientnet_labels.txt").read_text().splitlines()
                  if ln.strip()]
         names = emb._encode(lines)  # type: ignore[attr-defined]
@@ -690,7 +689,7 @@ def time_variants(args: argparse.Namespace) -> None:
         ps = {n: build_perceiver(PerceptionConfig(vocabulary=meta["vocabulary"], **o), encoder=encoder)
               for n, o in specs}
         for p in ps.values():
-            p.warm_up()
+            getattr(p, "warm_up", lambda: None)()  # older Perceivers (before/after timings) have none
         for frame in frames[: args.views or len(frames)]:
             for n, p in ps.items():
                 t0 = time.perf_counter()

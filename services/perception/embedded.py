@@ -102,12 +102,36 @@ def cached_text_embeddings(key: str, path: Path = NAMES_CACHE_PATH) -> np.ndarra
         return z["emb"].astype(np.float32)
 
 
-def load_label_prior(path: Path = LABEL_PRIOR_PATH) -> tuple[np.ndarray, str] | None:
-    """(f (N, D) float32, recipe) of the stored training proposals, or None when there is no such file."""
+def load_label_priors(path: Path = LABEL_PRIOR_PATH) -> dict[str, tuple[np.ndarray, str]]:
+    """recipe -> (f (N, D) float32 of the stored training proposals, the command that made them); one entry per
+    embedder recipe that ``bench/perception.py --fit-embedded`` was run for (arrays f_i, recipe_i, command_i)."""
+    out: dict[str, tuple[np.ndarray, str]] = {}
     if not path.exists():
-        return None
+        return out
     with np.load(path, allow_pickle=False) as z:
-        return z["f"].astype(np.float32), str(z["recipe"])
+        for k in z.files:
+            if k.startswith("recipe_"):
+                i = k.removeprefix("recipe_")
+                out[str(z[k])] = (z[f"f_{i}"].astype(np.float32), str(z[f"command_{i}"]))
+    return out
+
+
+def load_label_prior(recipe: str, path: Path = LABEL_PRIOR_PATH) -> tuple[np.ndarray, str] | None:
+    """(f, recipe) of the stored training proposals for ``recipe``, or None when none is stored for it."""
+    entry = load_label_priors(path).get(recipe)
+    return None if entry is None else (entry[0], recipe)
+
+
+def save_label_prior(f: np.ndarray, recipe: str, command: str, path: Path = LABEL_PRIOR_PATH) -> None:
+    """Store (or replace) the training proposals' f of one recipe, keeping the other recipes' entries."""
+    entries = load_label_priors(path)
+    entries[recipe] = (f, command)
+    arrays: dict[str, np.ndarray] = {}
+    for i, (r, (fi, cmd)) in enumerate(sorted(entries.items())):
+        arrays[f"f_{i}"] = fi.astype(np.float16)
+        arrays[f"recipe_{i}"] = np.array(r)
+        arrays[f"command_{i}"] = np.array(cmd)
+    np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
 
 
 def load_visual_prior(path: Path = PRIOR_PATH) -> dict[str, np.ndarray]:
@@ -550,7 +574,7 @@ class ConSEEmbedder:
         # training proposals' f for the prior adjustment, when stored for this very recipe
         self.prior_f: np.ndarray | None = None
         if prior_adjust:
-            stored = label_prior if label_prior is not None else load_label_prior()
+            stored = label_prior if label_prior is not None else load_label_prior(self.recipe)
             if stored is not None and stored[1] == self.recipe:
                 self.prior_f = l2_normalize(stored[0])
         #: the fused (unnormalised) ConSE vector of each proposal of the last ``embed_instances`` call

@@ -306,3 +306,18 @@ def test_ssd_expert_names_an_upscaled_rendered_mug_a_cup(encoder) -> None:  # ty
     labels = list(DEFAULT_VOCABULARY)
     best = labels[int(np.argmax(e.embed_text(labels) @ l2_normalize(e.ssd_conse(s))))]
     assert best in ("cup", "mug")
+
+
+def test_label_priors_are_stored_per_recipe(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from services.perception.embedded import load_label_prior, load_label_priors, save_label_prior
+
+    path = tmp_path / "prior.npz"
+    a, b = np.ones((3, 4), np.float32), np.full((2, 4), 0.5, np.float32)
+    save_label_prior(a, "recipe-a", "cmd a", path)
+    save_label_prior(b, "recipe-b", "cmd b", path)
+    save_label_prior(2 * a, "recipe-a", "cmd a2", path)  # replaces a, keeps b
+    assert set(load_label_priors(path)) == {"recipe-a", "recipe-b"}
+    got = load_label_prior("recipe-a", path)
+    assert got is not None and np.allclose(got[0], 2.0) and got[1] == "recipe-a"
+    assert load_label_priors(path)["recipe-b"][1] == "cmd b"
+    assert load_label_prior("recipe-c", path) is None
