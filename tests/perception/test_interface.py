@@ -67,6 +67,22 @@ def test_observations_of_a_frame(perceiver: Perceiver) -> None:
         assert np.allclose(o.f_text, perceiver.label_embeddings[LABELS.index(o.label)], atol=1e-4)
 
 
+def test_every_backend_publishes_the_view_quality_of_its_masks(perceiver: Perceiver) -> None:
+    """view_quality comes from the core for every backend (simulated included): the value of the observation's
+    own mask in the frame (the factors themselves: test_core.test_view_quality_border_area_and_occlusion)."""
+    from services.perception.core import view_quality
+
+    frame, _ = synthetic_frame(frame_id=3, width=160, height=120)
+    msg = decode(Observations, encode(perceiver.process(frame)))
+    assert msg.observations
+    for o in msg.observations:
+        full = np.zeros(frame.depth.shape, bool)
+        x0, y0, x1, y1 = o.bbox_xyxy.tolist()
+        full[y0:y1, x0:x1] = o.mask
+        assert o.view_quality == pytest.approx(view_quality(full, frame.depth), abs=1e-6)
+        assert 0.0 < o.view_quality <= 1.0
+
+
 def test_frame_with_nothing_gives_empty_observations(perceiver: Perceiver) -> None:
     floor_only = [Box((-1.0, -3.0, -0.02), (4.0, 3.0, 0.0), -1, (120, 120, 120))]
     frame, _ = synthetic_frame(frame_id=7, width=160, height=120, boxes=floor_only)
