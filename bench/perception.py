@@ -648,26 +648,24 @@ def startup(args: argparse.Namespace) -> None:
 
     times = []
     for _ in range(args.views or 3):
+        # the probe listens first and the service connects to it (as a robot's services connect to a router), so
+        # no connection retry of the probe's own adds to the time
         port = free_port()
-        env = dict(os.environ, SCOUT_BUS__LISTEN=f"tcp/127.0.0.1:{port}")
-        t0 = time.monotonic()
-        proc = subprocess.Popen([sys.executable, "-m", "services.perception"], env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        env = dict(os.environ, SCOUT_BUS__CONNECT=f"tcp/127.0.0.1:{port}")
         ready = None
-        try:
-            while ready is None and time.monotonic() - t0 < 60 and proc.poll() is None:
-                try:
-                    with Node("startup-probe", BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"])) as node:
-                        while ready is None and time.monotonic() - t0 < 60:
-                            if node.get(K.VOCABULARY, timeout_s=0.2) is not None:
-                                ready = time.monotonic() - t0
-                            else:
-                                time.sleep(0.05)
-                except ConnectionError:
-                    time.sleep(0.05)
-        finally:
-            proc.terminate()
-            proc.wait(10)
+        with Node("startup-probe", BusConfig(mode="peer", listen=[f"tcp/127.0.0.1:{port}"])) as node:
+            t0 = time.monotonic()
+            proc = subprocess.Popen([sys.executable, "-m", "services.perception"], env=env,
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            try:
+                while ready is None and time.monotonic() - t0 < 60 and proc.poll() is None:
+                    if node.get(K.VOCABULARY, timeout_s=0.2) is not None:
+                        ready = time.monotonic() - t0
+                    else:
+                        time.sleep(0.02)
+            finally:
+                proc.terminate()
+                proc.wait(10)
         times.append(ready)
         print(f"vocabulary served {ready:.2f} s after the process started" if ready else "not ready in 60 s",
               flush=True)

@@ -170,14 +170,16 @@ def run(cfg: PerceptionConfig) -> None:
     log = logging.getLogger("scout.perception")
     t0 = time.monotonic()
     perceiver = build_perceiver(cfg)
-    perceiver.warm_up()
     log.info("backend ready", extra=kv(backend=cfg.backend, model_id=perceiver.embedder.model_id,
                                        labels=len(perceiver.labels), vocabulary_id=perceiver.vocabulary_id,
                                        tau=perceiver.params.tau, load_s=round(time.monotonic() - t0, 2)))
     vocab = perceiver.vocabulary()
     with Node("perception", cfg.bus) as node:
         node.queryable(K.VOCABULARY, lambda _req: vocab)
+        # the vocabulary is served and frames are received (into the mailbox) from here on; the models run once
+        # before the worker takes the first frame
         worker = PerceptionWorker(node, perceiver, cfg)
+        perceiver.warm_up()
         worker.start()
         log.info("perception running", extra=kv(backend=cfg.backend))
         # After a burst (a flood, an oversized payload) the freed receive buffers go back to the OS (common/memory.py).
