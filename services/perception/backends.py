@@ -62,7 +62,7 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
         sensor = SimulatedSensor(encoder=encoder, seed=cfg.seed, errors=cfg.sensor_errors)
         return Perceiver(backend="simulated", labels=cfg.vocabulary, detector=sensor, segmenter=sensor,
                          embedder=sensor, params=params)
-    from .embedded import ConSEEmbedder, DepthProposer, SSDDetector
+    from .embedded import ConSEEmbedder, DepthProposer, SSDDetector, SSDExpert
 
     ssd = SSDDetector(score_threshold=cfg.ssd_score_threshold) if cfg.use_ssd else None
     proposer = DepthProposer(min_mask_pixels=cfg.min_mask_pixels, max_instance_extent_m=cfg.max_instance_extent_m,
@@ -71,6 +71,7 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
     emb = ConSEEmbedder(encoder=encoder, top_k=cfg.conse_top_k, center=cfg.center_text_space,
                         crop_margin=cfg.crop_margin, crop_fill=cfg.crop_fill, prompt_templates=cfg.prompt_templates,
                         prior_adjust=cfg.prior_adjust, ssd_weight=cfg.ssd_expert_weight,
+                        ssd=SSDExpert(tile=cfg.ssd_tile) if cfg.ssd_expert_weight > 0 else None,
                         visual_calibration=cfg.visual_calibration, fusion_weight_crop=params.fusion_weight_crop)
     return Perceiver(backend="embedded", labels=cfg.vocabulary, detector=proposer, segmenter=proposer, embedder=emb,
                      params=params)

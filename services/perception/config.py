@@ -73,6 +73,8 @@ class PerceptionConfig:
     #: with the EfficientNet ConSE vector (0 = off, no SSD pass). 0.5: best of 0-0.7 on the train suite (fit on
     #: its even scenes, scored on its odd ones; docs/perception.md).
     ssd_expert_weight: float = 0.5
+    #: The SSD expert's mosaic: tile x tile proposal crops per 300 x 300 forward pass.
+    ssd_tile: int = 2
     #: ConSE: number T of top ImageNet classes whose text embeddings are mixed.
     conse_top_k: int = 10
     #: Centre the text space on the mean ImageNet class-name embedding (removes the shared "object" direction).
@@ -143,6 +145,8 @@ class PerceptionConfig:
             raise ValueError(f"visual_calibration must be none, mean or prior, got {self.visual_calibration!r}")
         if not 0.0 <= self.ssd_expert_weight < 1.0:
             raise ValueError(f"ssd_expert_weight must be in [0, 1), got {self.ssd_expert_weight}")
+        if self.ssd_tile < 1:
+            raise ValueError(f"ssd_tile must be >= 1, got {self.ssd_tile}")
         if self.crop_fill not in ("zero", "mean"):
             raise ValueError(f"crop_fill must be zero or mean, got {self.crop_fill!r}")
         if self.conse_top_k < 1:
