@@ -520,6 +520,7 @@ def eval_frames(args: argparse.Namespace) -> dict:
                     absorbed[got] += 1
         if args.collect:
             collected["vocab"].append(vocab)
+            collected["meta_vocab"].append(meta["vocabulary"])
         print(f"{meta['scene']}: {c['label_correct']}/{c['label_total']} objects right so far, "
               f"median {np.median(ms):.0f} ms", flush=True)
     errors = max(1, c["label_total"] - c["label_correct"])
@@ -545,7 +546,7 @@ def fit_embedded(args: argparse.Namespace) -> None:
     from scipy.optimize import minimize_scalar
 
     from services.perception.calibration import prior_adjustment, temperature_nll
-    from services.perception.embedded import LABEL_PRIOR_PATH, NAMES_CACHE_PATH, save_label_prior
+    from services.perception.embedded import LABEL_PRIOR_PATH, NAMES_CACHE_PATH, prior_target, save_label_prior
 
     args.eval_frames = args.fit_embedded
     args.collect = True
@@ -567,13 +568,18 @@ def fit_embedded(args: argparse.Namespace) -> None:
     Fn = F / np.maximum(np.linalg.norm(F, axis=1, keepdims=True), 1e-12)
     E = [emb.embed_text(v) for v in col["vocab"]]  # type: ignore[attr-defined]
     lab = np.flatnonzero(y >= 0)
-
+    # matched training instances per label name: the target prior's frequencies (stored with the proposals)
+    counts: dict[str, int] = defaultdict(int)
+    meta_vocab = col["meta_vocab"]
+    for i in lab:
+        counts[meta_vocab[scene[i]][y[i]]] += 1
     prior_cache: dict[tuple, np.ndarray] = {}
 
     def bias(tau: float, s: int) -> np.ndarray:
         key = (round(tau, 6), tuple(col["vocab"][s]))
         if key not in prior_cache:
-            prior_cache[key] = prior_adjustment(Fn @ E[s].T, tau)
+            target = prior_target(col["vocab"][s], dict(counts), cfg.prior_power)
+            prior_cache[key] = prior_adjustment(Fn @ E[s].T, tau, target=target)
         return prior_cache[key]
 
     def logits(tau: float, rows: np.ndarray, with_prior: bool = True) -> np.ndarray:
@@ -603,6 +609,7 @@ def fit_embedded(args: argparse.Namespace) -> None:
     odd = lab[scene[lab] % 2 == 1]
     tau_even = fit(even)
     out = {"recipe": emb.recipe, "proposals": len(F), "labelled": len(lab),  # type: ignore[attr-defined]
+           "prior_power": cfg.prior_power, "label_counts": dict(counts),
            "tau_fitted": tau, "nll": nll(tau, lab), "top1_in_sample": top1,
            "top1_objects_in_sample": top1_obj,
            "tau_without_prior": tau_plain, "nll_without_prior": nll(tau_plain, lab, False),
@@ -611,7 +618,7 @@ def fit_embedded(args: argparse.Namespace) -> None:
     if not args.dry_run:
         cmd = f"bench/perception.py --fit-embedded {args.fit_embedded} " + " ".join(f"--set {s}" for s in
                                                                                     parse_overrides_raw(args))
-        save_label_prior(F, emb.recipe, cmd.strip())  # type: ignore[attr-defined]
+        save_label_prior(F, emb.recipe, cmd.strip(), label_counts=dict(counts))  # type: ignore[attr-defined]
         lines = [ln.strip() for ln in (models_dir_path() / "efficientnet_labels.txt").read_text().splitlines()
                  if ln.strip()]
         names = emb._encode(lines)  # type: ignore[attr-defined]

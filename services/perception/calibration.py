@@ -77,20 +77,24 @@ def calibration_report(cosines: np.ndarray, true_idx: np.ndarray, tau: float, *,
             "mean_entropy_nats": float(ent.mean()), "n": len(y)}
 
 
-def prior_adjustment(cosines: np.ndarray, tau: float, *, max_iter: int = 500, tol: float = 1e-7) -> np.ndarray:
+def prior_adjustment(cosines: np.ndarray, tau: float, *, target: np.ndarray | None = None, max_iter: int = 500,
+                     tol: float = 1e-7) -> np.ndarray:
     """Per-label bias b (C,) such that the mean of q_i = softmax(tau s_i + b) over the N unlabelled instances is
-    uniform, 1/C each (prior adjustment, Saerens, Latinne & Decaestecker, Neural Computation 2002, with a uniform
-    target prior): the fixed point of b <- b - log(C mean_i q_i), which leaves no label a sink that wins for
+    the target prior pi (uniform, 1/C each, when None) (prior adjustment, Saerens, Latinne & Decaestecker, Neural
+    Computation 2002): the fixed point of b <- b - log(mean_i q_i / pi), which leaves no label a sink that wins for
     inputs it does not fit. ``cosines`` (N, C) of the instances to the labels; b is returned with mean 0 (softmax
     is shift-invariant). Pure numpy."""
     s = np.asarray(cosines, dtype=np.float64)
     if s.ndim != 2 or len(s) == 0:
         raise ValueError(f"need (N, C) cosines with N > 0, got {s.shape}")
     n_labels = s.shape[1]
+    pi = np.full(n_labels, 1.0 / n_labels) if target is None else np.asarray(target, np.float64) / np.sum(target)
+    if pi.shape != (n_labels,) or not (pi > 0).all():
+        raise ValueError(f"target must be {n_labels} positive values, got {pi}")
     b = np.zeros(n_labels)
     for _ in range(max_iter):
         m = softmax_rows(tau * s + b).mean(axis=0)
-        step = np.log(np.clip(m * n_labels, 1e-300, None))
+        step = np.log(np.clip(m / pi, 1e-300, None))
         b -= step
         if np.abs(step).max() < tol:
             break

@@ -82,6 +82,10 @@ class PerceptionConfig:
     #: Prior adjustment of the label scores (Saerens et al. 2002): per-label biases b_c, fitted so that the mean
     #: belief over unlabelled training-scene proposals is uniform, published as Vocabulary.label_log_prior.
     prior_adjust: bool = True
+    #: Target prior of that adjustment: pi_c ~ (share of label c among the train suite's matched instances)^power
+    #: (labels never seen there: the smallest share); 0 = uniform. 0.5: best of 0 / 0.5 / 1 on the train suite
+    #: (fit on its even scenes, scored on its odd ones; 1 makes "mug" absorb 25% of the errors).
+    prior_power: float = 0.5
     #: Largest extent (m) an instance may have; bigger clusters are structure (walls, furniture sides).
     max_instance_extent_m: float = 0.9
     #: Drop proposals that are fragments of large vertical planes (walls), see embedded.vertical_plane_fragment.
@@ -145,6 +149,8 @@ class PerceptionConfig:
             raise ValueError(f"visual_calibration must be none, mean or prior, got {self.visual_calibration!r}")
         if not 0.0 <= self.ssd_expert_weight < 1.0:
             raise ValueError(f"ssd_expert_weight must be in [0, 1), got {self.ssd_expert_weight}")
+        if not 0.0 <= self.prior_power <= 2.0:
+            raise ValueError(f"prior_power must be in [0, 2], got {self.prior_power}")
         if self.ssd_tile < 1:
             raise ValueError(f"ssd_tile must be >= 1, got {self.ssd_tile}")
         if self.crop_fill not in ("zero", "mean"):

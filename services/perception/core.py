@@ -337,7 +337,7 @@ class Perceiver:
         self.vocabulary_id = vocabulary_id(embedder.model_id, self.labels)
         # prior adjustment b_c (Saerens et al. 2002) where the embedder has one fitted for this tau, else None
         fit = getattr(embedder, "label_log_prior", None)
-        bias = fit(self.label_embeddings, float(params.tau)) if callable(fit) else None
+        bias = fit(self.labels, self.label_embeddings, float(params.tau)) if callable(fit) else None
         self.label_log_prior: np.ndarray | None = None if bias is None else np.asarray(bias, np.float32)
 
     def warm_up(self) -> None:

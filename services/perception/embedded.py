@@ -122,11 +122,39 @@ def load_label_prior(recipe: str, path: Path = LABEL_PRIOR_PATH) -> tuple[np.nda
     return None if entry is None else (entry[0], recipe)
 
 
-def save_label_prior(f: np.ndarray, recipe: str, command: str, path: Path = LABEL_PRIOR_PATH) -> None:
-    """Store (or replace) the training proposals' f of one recipe, keeping the other recipes' entries."""
+def load_label_counts(path: Path = LABEL_PRIOR_PATH) -> dict[str, int]:
+    """label -> matched training instances of that label (the target prior's frequencies), {} when not stored."""
+    if not path.exists():
+        return {}
+    import json
+
+    with np.load(path, allow_pickle=False) as z:
+        return {str(k): int(v) for k, v in json.loads(str(z["label_counts"])).items()} if "label_counts" in z.files \
+            else {}
+
+
+def prior_target(labels: Sequence[str], counts: dict[str, int], power: float) -> np.ndarray | None:
+    """Target prior pi_c ~ (share of label c among the matched training instances)^power (labels never seen in
+    training: the smallest seen share); None (uniform) when ``power`` is 0 or no counts are stored."""
+    if power <= 0 or not counts:
+        return None
+    total = float(sum(counts.values()))
+    floor = min(counts.values()) / total
+    share = np.array([counts.get(c, 0) / total or floor for c in labels], dtype=np.float64)
+    pi = share ** power
+    return pi / pi.sum()
+
+
+def save_label_prior(f: np.ndarray, recipe: str, command: str, path: Path = LABEL_PRIOR_PATH, *,
+                     label_counts: dict[str, int] | None = None) -> None:
+    """Store (or replace) the training proposals' f of one recipe, keeping the other recipes' entries (and the
+    label counts unless new ones are given)."""
+    import json
+
     entries = load_label_priors(path)
+    counts = label_counts if label_counts is not None else load_label_counts(path)
     entries[recipe] = (f, command)
-    arrays: dict[str, np.ndarray] = {}
+    arrays: dict[str, np.ndarray] = {"label_counts": np.array(json.dumps(counts, sort_keys=True))}
     for i, (r, (fi, cmd)) in enumerate(sorted(entries.items())):
         arrays[f"f_{i}"] = fi.astype(np.float16)
         arrays[f"recipe_{i}"] = np.array(r)
@@ -519,7 +547,8 @@ class ConSEEmbedder:
                  visual_calibration: str = "none", fusion_weight_crop: float = 0.75,
                  visual_prior: dict[str, np.ndarray] | None = None, prior_adjust: bool = True,
                  label_prior: tuple[np.ndarray, str] | None = None, ssd_weight: float = 0.0,
-                 ssd: SSDExpert | None = None) -> None:
+                 ssd: SSDExpert | None = None, prior_power: float = 0.0,
+                 label_counts: dict[str, int] | None = None) -> None:
         from ai_edge_litert.interpreter import Interpreter
 
         folder = folder or models_dir()
@@ -573,10 +602,14 @@ class ConSEEmbedder:
         self.recipe = self.model_id
         # training proposals' f for the prior adjustment, when stored for this very recipe
         self.prior_f: np.ndarray | None = None
+        #: target prior pi ~ training label share ** prior_power (0: uniform), see ``prior_target``
+        self.prior_power = float(prior_power)
+        self.label_counts: dict[str, int] = {}
         if prior_adjust:
             stored = label_prior if label_prior is not None else load_label_prior(self.recipe)
             if stored is not None and stored[1] == self.recipe:
                 self.prior_f = l2_normalize(stored[0])
+                self.label_counts = label_counts if label_counts is not None else load_label_counts()
         #: the fused (unnormalised) ConSE vector of each proposal of the last ``embed_instances`` call
         self.last_inputs = np.zeros((0, encoder.dim), dtype=np.float32)
         self.last_ssd: np.ndarray | None = None
@@ -602,14 +635,16 @@ class ConSEEmbedder:
         """Map a (fused) ConSE vector into the f_vis space (unit norm)."""
         return l2_normalize(f)
 
-    def label_log_prior(self, label_embeddings: np.ndarray, tau: float) -> np.ndarray | None:
+    def label_log_prior(self, labels: Sequence[str], label_embeddings: np.ndarray, tau: float) -> np.ndarray | None:
         """The prior adjustment b (one per label) for this vocabulary and tau: mean softmax(tau cos + b) over the
-        stored training proposals is uniform; None when no label prior is stored for this embedder's recipe."""
+        stored training proposals is the target prior (``prior_target``: uniform at prior_power 0); None when no
+        label prior is stored for this embedder's recipe."""
         if self.prior_f is None:
             return None
         from .calibration import prior_adjustment
 
-        return prior_adjustment(self.prior_f @ l2_normalize(label_embeddings).T, tau)
+        target = prior_target(labels, self.label_counts, self.prior_power)
+        return prior_adjustment(self.prior_f @ l2_normalize(label_embeddings).T, tau, target=target)
 
     def _prepare(self, img: np.ndarray, fill: np.ndarray | None) -> np.ndarray:
         return cv2.resize(square_pad(img, fill), (CLASSIFIER_SIZE, CLASSIFIER_SIZE), interpolation=cv2.INTER_AREA)

@@ -104,3 +104,26 @@ def test_prior_adjustment_makes_the_mean_belief_uniform() -> None:
     assert np.allclose(after.mean(axis=0), 0.2, atol=1e-5)
     assert b[2] == b.min() and abs(float(b.sum())) < 1e-4
 
+
+
+def test_prior_adjustment_reaches_a_given_target_prior() -> None:
+    from services.perception.calibration import prior_adjustment
+
+    # identical rows d: mean q = softmax(tau d + b) = pi iff b = log pi - tau d + const
+    d = np.array([0.30, 0.10, 0.05, 0.20])
+    pi = np.array([0.4, 0.3, 0.2, 0.1])
+    b = prior_adjustment(np.tile(d, (5, 1)), 10.0, target=pi)
+    want = np.log(pi) - 10.0 * d
+    assert np.allclose(b, want - want.mean(), atol=1e-4)
+    with pytest.raises(ValueError, match="target"):
+        prior_adjustment(np.tile(d, (5, 1)), 10.0, target=np.array([1.0, 0.0, 1.0, 1.0]))
+
+
+def test_prior_target_is_the_tempered_training_label_share() -> None:
+    from services.perception.embedded import prior_target
+
+    pi = prior_target(["a", "b", "c"], {"a": 30, "b": 10}, 0.5)  # shares 0.75, 0.25, unseen c: the smallest, 0.25
+    assert pi is not None
+    want = np.sqrt([0.75, 0.25, 0.25])
+    assert np.allclose(pi, want / want.sum())
+    assert prior_target(["a", "b"], {"a": 3}, 0.0) is None and prior_target(["a"], {}, 0.5) is None

@@ -208,7 +208,7 @@ class _BiasedEmbedder:
     def embed_instances(self, frame, proposals, *, fusion_weight_crop, labels):  # type: ignore[no-untyped-def]
         return np.tile(np.array([1.0, 0.0], np.float32), (len(proposals), 1))
 
-    def label_log_prior(self, label_embeddings, tau):  # type: ignore[no-untyped-def]
+    def label_log_prior(self, labels, label_embeddings, tau):  # type: ignore[no-untyped-def]
         return np.array([0.0, 3.0], np.float32)
 
 
