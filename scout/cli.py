@@ -141,9 +141,12 @@ def _stack_options(args: argparse.Namespace, out_dir: Path, *, scene_name: str =
 
     scenario_path, vocabulary = _scenario(args.scenario)
     env = config_env(args)
-    # the belief model and the sensor model's errors, by environment (they override a --config file's values)
-    env.setdefault("graph", {})["SCOUT_PSGG__BELIEF"] = getattr(args, "belief", "dirichlet")
-    env.setdefault("perception", {})["SCOUT_SENSOR_ERRORS"] = getattr(args, "sensor_errors", "correlated")
+    # --belief / --sensor-errors, when given, by environment (which overrides a --config file's value); when not
+    # given, the services' own configuration decides
+    if getattr(args, "belief", None):
+        env.setdefault("graph", {})["SCOUT_PSGG__BELIEF"] = args.belief
+    if getattr(args, "sensor_errors", None):
+        env.setdefault("perception", {})["SCOUT_SENSOR_ERRORS"] = args.sensor_errors
     return StackOptions(scenario_path=scenario_path, vocabulary=vocabulary, perception=args.perception,
                         seed=args.seed, robot=args.robot, namespace=args.namespace, port=args.port,
                         connect=args.connect, out_dir=out_dir, log_level=args.log_level, extra_env=env,
@@ -202,9 +205,9 @@ def run_one_mission(
         scope.callback(watch.on_signal(on_signal))
         labels = {"scenario": scenario_name or scenario, "method": method, "perception": args.perception,
                   "seed": seed}
-        setting = {"belief": getattr(args, "belief", "dirichlet"),
-                   "sensor_errors": getattr(args, "sensor_errors", "correlated") if args.perception == "simulated"
-                   else "real"}
+        # the belief is read back from the final graph (scout.report); the sensor's errors only from the flag
+        setting = {"sensor_errors": (getattr(args, "sensor_errors", None) or "as configured")
+                   if args.perception == "simulated" else "real"}
         statuses: list[MissionStatus] = []
         summary: dict[str, Any] = {}
         try:
@@ -581,13 +584,14 @@ def build_parser() -> argparse.ArgumentParser:
     def stack_args(sp: argparse.ArgumentParser, *, out_default: str) -> None:
         sp.add_argument("--perception", default="embedded", choices=["embedded", "simulated", "openvocab"],
                         help="perception backend (default %(default)s)")
-        sp.add_argument("--belief", default="dirichlet", choices=["dirichlet", "paper"],
+        sp.add_argument("--belief", default=None, choices=["dirichlet", "paper"],
                         help="label belief of the graph: dirichlet (novelty-weighted evidence, existence) or paper "
-                             "(p <- p q, the paper-reproduction table) (default %(default)s)")
-        sp.add_argument("--sensor-errors", default="correlated", choices=["correlated", "independent"],
+                             "(p <- p q, the paper-reproduction table) (default: the graph's configuration, "
+                             "dirichlet unless a --config file says otherwise)")
+        sp.add_argument("--sensor-errors", default=None, choices=["correlated", "independent"],
                         help="simulated perception only: errors persistent per object and viewpoint (correlated) or "
-                             "drawn afresh every frame (independent: kinder than real perception) "
-                             "(default %(default)s)")
+                             "drawn afresh every frame (independent: kinder than real perception) (default: the "
+                             "perception service's configuration, correlated unless a --config file says otherwise)")
         sp.add_argument("--robot", default="robot0", help="robot name in every key (default %(default)s)")
         sp.add_argument("--namespace", default="", help="Zenoh namespace (isolates parallel runs)")
         sp.add_argument("--port", type=int, default=DEFAULT_PORT,

@@ -77,6 +77,7 @@ def mission_summary(
     out["refused_goals"] = last.refused_goals
     out["ambiguous_nodes"] = last.n_ambiguous  # settled as confidently ambiguous (Dirichlet belief)
     if graph is not None:
+        out["belief"] = graph.belief_model  # what the graph ran with, whatever configured it
         out["hidden_nodes"] = graph.n_hidden  # kept in the graph's state, left out of the graph (existence)
     if graph is not None and truth is not None:
         score = score_graph(graph, truth)

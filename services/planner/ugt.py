@@ -318,7 +318,7 @@ class UGTPlanner:
     def generate(self, nodes: NodeSet, travel: TravelField, memory: PlannerMemory) -> tuple[Candidates, np.ndarray]:
         """V_t = V_sem ∪ V_geo, filtered to traversable, reachable, not known-unreachable; and S_travel of each."""
         geo = geometric_candidates(self.lattice_xy, self.cfg.geo_headings)
-        H = self._planning_entropy(nodes, memory)
+        H = self._planning_uncertainty(nodes, memory)
         sem = Candidates.empty()
         if nodes.n:
             order = np.argsort(-H, kind="stable")
@@ -356,7 +356,7 @@ class UGTPlanner:
         d_yaw = np.abs((cands.yaw[:, None] - looked[None, :, 2] + math.pi) % (2.0 * math.pi) - math.pi)
         return np.any((d_xy <= self.cfg.repeat_tolerance_xy_m) & (d_yaw <= self.cfg.repeat_tolerance_yaw_rad), axis=1)
 
-    def _planning_entropy(self, nodes: NodeSet, memory: PlannerMemory) -> np.ndarray:
+    def _planning_uncertainty(self, nodes: NodeSet, memory: PlannerMemory) -> np.ndarray:
         H = nodes.uncertainty().copy()
         if memory.given_up and nodes.n:
             H[np.isin(nodes.ids, list(memory.given_up))] = 0.0
@@ -365,7 +365,7 @@ class UGTPlanner:
     def certainty(self, nodes: NodeSet, cands: Candidates, vis: np.ndarray, memory: PlannerMemory
                   ) -> tuple[np.ndarray, np.ndarray]:
         """S_cert per candidate and the ΔH matrix (N_c, N_n) (ΔI with the Dirichlet belief)."""
-        H = self._planning_entropy(nodes, memory)
+        H = self._planning_uncertainty(nodes, memory)
         dH = np.zeros_like(vis, dtype=float)
         total_H = float(H.sum())
         if total_H <= 0 or not vis.size:
