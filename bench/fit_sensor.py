@@ -169,7 +169,15 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cache", default="", help="JSON of embedded's rows: written after the first run, then reused")
+    ap.add_argument("--grid", nargs="*", default=[], metavar="NAME=V1,V2",
+                    help=f"replace a grid axis (names {', '.join(GRID)}; default {GRID})")
     args = ap.parse_args()
+    grid = dict(GRID)
+    for item in args.grid:
+        name, _, values = item.partition("=")
+        if name not in GRID:
+            ap.error(f"--grid: unknown axis {name!r} (axes: {', '.join(GRID)})")
+        grid[name] = tuple(float(v) for v in values.split(","))
     t0 = time.perf_counter()
     encoder = MiniLMEncoder()
     data = render_views(args.scenes, args.views, args.seed)
@@ -195,7 +203,7 @@ def main() -> None:
             for name, vocab, _gt, _r in data}
     best: tuple[float, dict[str, float], dict[str, float]] | None = None
     independent = None
-    for eta_0, rho, persist in itertools.product(GRID["eta_0"], GRID["rho"], GRID["persist"]):
+    for eta_0, rho, persist in itertools.product(grid["eta_0"], grid["rho"], grid["persist"]):
         for p in sims.values():
             p.embedder.eta_0, p.embedder.rho, p.embedder.persist = eta_0, rho, persist  # type: ignore[attr-defined]
         st = error_stats(label_rows(sims, data, backend="simulated"))

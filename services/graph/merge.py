@@ -11,7 +11,9 @@ The routes (``duplicate_rule``):
 3. boxes overlap (IoU >= merge_min_iou) and ``point_overlap`` >= merge_strong_point_overlap, whatever the
    embeddings: two label hypotheses of one object (their evidence is then united, so the labels are evidence);
 4. containment as in 2, ``point_overlap`` >= merge_fragment_point_overlap and the fragment's (the smaller box's)
-   ``fragment_entropy`` >= merge_fragment_min_entropy, whatever the embeddings: a poor partial view.
+   ``fragment_entropy`` >= merge_fragment_min_entropy, whatever the embeddings: a poor partial view. With the
+   paper's belief only (unless merge_fragment_with_existence): with the Dirichlet belief existence removes
+   fragments instead.
 """
 
 from __future__ import annotations
@@ -64,6 +66,8 @@ def duplicate_rule(*, iou: float, contain: float, agree: bool, overlap: Callable
         return False
     if agree and ov >= p.merge_min_point_overlap:
         return True
+    if p.belief != "paper" and not p.merge_fragment_with_existence:
+        return False  # existence removes fragments (PsggParams.merge_fragment_with_existence)
     return ov >= p.merge_fragment_point_overlap and fragment_entropy() >= p.merge_fragment_min_entropy
 
 

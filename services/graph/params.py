@@ -58,20 +58,28 @@ class PsggParams:
     belief: str = "dirichlet"
     prior_concentration: float = 1.0  # a_0: the symmetric prior's total concentration
     # kappa: concentration one new, full-quality view adds; fitted on the train suite (bench/fit_sensor.py: minimum
-    # NLL of the true label under P(c is the label) over 1-6 embedded views per object, 489 cases; docs/data)
-    evidence_per_view: float = 1.0
+    # NLL of the true label under P(c is the label) over 1-6 embedded views per object, 616 cases on 10 scenes with
+    # issue 14's perception: 1.442 at 3, 1.462 at 2, 1.529 at 1; docs/data/fit_sensor_train.txt)
+    evidence_per_view: float = 3.0
     novelty_theta_star_rad: float = math.pi / 4  # the paper's theta*: a view this far in bearing is new
     novelty_distance_scale: float = math.log(2.0)  # ... and so is one at twice (or half) the range
     label_samples: int = 512  # Dirichlet draws behind the published P(c is the label) (seeded by node id)
-    ambiguous_epistemic_nats: float = 0.2  # epistemic below this: more views would not change the belief
-    certain_entropy_nats: float = 0.7  # ... and the label's entropy at least this: confidently ambiguous
+    # epistemic below this: more views would not change the label. Fitted on recorded train missions
+    # (bench/fit_graph.py --settling 0.1, with the other defaults here): the largest threshold whose node states
+    # change their label later in the mission at most 10% of the time (0.5: 7.9% of 3,211 states; 0.75: 11.1%)
+    ambiguous_epistemic_nats: float = 0.5
+    certain_entropy_nats: float = 0.7  # ... and the label's entropy at least the paper's 0.7: confidently ambiguous
 
-    # existence (belief "dirichlet" only): log-odds of being real, raised by association, lowered by a miss
-    existence_hit: float = 0.85  # logit(0.7): a node seen once
-    existence_miss: float = -1.0  # seen once, then missed twice: logit^-1(0.85 - 2) = 0.24 < threshold
+    # existence (belief "dirichlet" only): log-odds of being real, raised by association, lowered by a miss.
+    # miss, threshold and min_visible fitted on recorded train missions (bench/fit_graph.py, open loop, best mean of
+    # node and edge F1 over 20 missions; docs/data/fit_graph_train.txt); hit, clamp and min_area set
+    existence_hit: float = 0.85  # logit(0.7): a node seen once (2.0 scored lower on train)
+    existence_miss: float = -0.5  # seen once, then missed once: logit^-1(0.85 - 0.5) = 0.59 < threshold
     existence_clamp: float = 3.0  # |log-odds| bound: a long-seen object fades after a few misses, not hundreds
-    existence_threshold: float = 0.3  # below: not a planning target, left out of graph/update, exports, metrics
-    existence_min_visible: float = 0.5  # a miss needs this share of the node's points projected unoccluded
+    # below: not a planning target, left out of graph/update, exports, metrics. Kept below P after one hit (0.7)
+    # so that a new detection is a planning target (0.75 scored the same on train and hid every new detection)
+    existence_threshold: float = 0.6
+    existence_min_visible: float = 0.3  # a miss needs this share of the node's points projected unoccluded
     existence_min_area_px: float = 400.0  # ... over at least this image area (smaller is below detection)
     existence_occlusion_margin_m: float = 0.05  # a surface this much in front of a point occludes it
     existence_max_range_m: float = 4.0  # beyond it a node is not expected to be seen
@@ -115,6 +123,11 @@ class PsggParams:
     # shelf board reached 0.62 at the shelf's 4 cm point spacing in the simulated missions, fragments 0.87-1.0.
     merge_fragment_point_overlap: float = 0.8
     merge_fragment_min_entropy: float = 1.0
+    # ... with the paper's belief only, unless this is on: with the Dirichlet belief existence removes fragments
+    # (they are missed from the next views), and the route, whose test reads the views' mean q (flat for most real
+    # objects), merged real neighbours; off, train node/edge F1 rose from 0.245/0.293 to 0.302/0.428 (open loop,
+    # bench/fit_graph.py; with the paper's belief the route helps: 0.257/0.343 on, 0.226/0.325 off)
+    merge_fragment_with_existence: bool = False
 
     # graph/query: score = w * belief(matching labels) + (1 - w) * cos(query embedding, node text embedding)
     query_belief_weight: float = 0.5

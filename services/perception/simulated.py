@@ -64,12 +64,13 @@ S_FLOOR = 0.1  # signal weight at s = 0
 ERROR_MODES = ("correlated", "independent")
 VIEW_CELL_RAD = math.pi / 8  # viewpoint cells: 22.5 degree bearing sectors around the object ...
 RANGE_CELL = math.log(2.0)  # ... and range octaves
-# Correlated mode, fitted to embedded on 8 train scenes x 16 views (bench/fit_sensor.py, docs/data/
-# fit_sensor_train.txt): embedded top-1 0.39, error concentration 0.65, persistence 0.22; this sensor 0.38, 0.52,
-# 0.14 (the best grid point lies on the grid's edge: real errors are more persistent still).
-RHO = 0.9  # share of a view's randomness that its viewpoint cell shares
+# Correlated mode, fitted to embedded (issue 14's final backend) on 10 train scenes x 16 views (bench/fit_sensor.py,
+# docs/data/fit_sensor_train.txt): embedded top-1 0.51, error concentration 0.64, persistence 0.27; this sensor
+# 0.44, 0.60, 0.21 (the best point lies on the edge of the range: RHO and PERSIST at 1; real errors are more
+# persistent still, while this sensor names fewer views right).
+RHO = 1.0  # share of a view's randomness that its viewpoint cell shares (1: a cell's views err alike)
 PERSIST = 1.0  # largest persistent bias of an object towards its confuser
-ETA_0_CORRELATED = 1.5  # the noise floor of the correlated mode
+ETA_0_CORRELATED = 0.5  # the noise floor of the correlated mode
 
 
 def sensor_quality(*, visible_fraction: float, area_px: float, view_angle_rad: float, flatness: float) -> float:

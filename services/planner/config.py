@@ -65,7 +65,9 @@ class PlannerConfig:
     unreachable_radius_m: float = 0.3  # candidates this close to a goal the sim could not reach are dropped
 
     # -- beyond the paper: planning on the Dirichlet belief (when the graph publishes belief_model "dirichlet") ----
-    epistemic_threshold: float = 0.2  # a node below this epistemic part (nats) is settled: certain or ambiguous
+    # a node below this epistemic part (nats) is settled: certain or ambiguous (the graph's ambiguous_epistemic_nats,
+    # fitted on train missions: services/graph/params.py)
+    epistemic_threshold: float = 0.5
     avoid_repeated_poses: bool = True  # no candidate within the tolerance of a pose already looked from
     repeat_tolerance_xy_m: float = 0.10  # the simulator's pose tolerance
     repeat_tolerance_yaw_rad: float = math.radians(6.0)

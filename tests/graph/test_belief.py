@@ -81,8 +81,8 @@ def test_repeated_views_make_the_paper_certain_of_a_wrong_label_but_not_the_diri
     (paper,) = repeated_views("paper", 8).nodes.values()
     (dirichlet,) = repeated_views("dirichlet", 8).nodes.values()
     assert LABELS[int(np.argmax(paper.belief))] == "clock" and paper.entropy < 0.05  # certain, and wrong
-    assert dirichlet.entropy > 0.7  # one view's worth of evidence: still uncertain
     (once,) = repeated_views("dirichlet", 1).nodes.values()
+    assert dirichlet.entropy > 0.5 and abs(dirichlet.entropy - once.entropy) < 0.02  # one view's worth: uncertain
     np.testing.assert_allclose(dirichlet.weighted_q(3), once.weighted_q(3), atol=1e-9)  # the repeats added nothing
 
 

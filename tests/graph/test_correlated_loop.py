@@ -56,12 +56,17 @@ def beliefs_after_repeated_views() -> dict[str, list[tuple[str, str, float]]]:
         world.close()
 
 
+CERTAIN_NATS = 0.15  # one bar for both beliefs: below it a label is held with P > ~0.97
+
+
 def test_the_paper_update_becomes_certain_of_wrong_labels(beliefs_after_repeated_views) -> None:
-    certain_wrong = [(t, p) for t, p, h in beliefs_after_repeated_views["paper"] if p != t and h < 0.15]
+    certain_wrong = [(t, p) for t, p, h in beliefs_after_repeated_views["paper"] if p != t and h < CERTAIN_NATS]
     assert len(certain_wrong) >= 2, beliefs_after_repeated_views["paper"]
 
 
 def test_the_dirichlet_belief_is_never_certain_of_a_wrong_label(beliefs_after_repeated_views) -> None:
+    # one view is worth kappa = 3 draws, so a single sharp view already leans (entropy ~0.5 nats); the eight
+    # repeats add nothing to it, where the paper's update multiplies them into certainty
     rows = beliefs_after_repeated_views["dirichlet"]
     assert len(rows) >= 10
-    assert all(p == t or h > 0.7 for t, p, h in rows), rows
+    assert all(p == t or h > 2 * CERTAIN_NATS for t, p, h in rows), rows

@@ -132,7 +132,7 @@ def _agreement(sensor: SimulatedSensor) -> float:
 
 
 def test_correlated_errors_repeat_from_one_viewpoint(encoder) -> None:  # type: ignore[no-untyped-def]
-    # 0.84 with the fitted RHO/PERSIST; 0.49 with the correlation turned off (rho = persist = 0)
+    # 1.0 with the fitted RHO = 1 (a cell's views share their randomness); 0.56 with the correlation turned off
     assert _agreement(SimulatedSensor(encoder=encoder, seed=7, errors="correlated")) > 0.75
     assert _agreement(SimulatedSensor(encoder=encoder, seed=7, errors="correlated", rho=0.0, persist=0.0)) < 0.6
     with pytest.raises(ValueError, match="errors"):
