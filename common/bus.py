@@ -25,7 +25,16 @@ import zenoh
 
 from common import keys as K
 from common.log import kv
-from common.messages import DecodeError, Message, ServiceStats, decode, encode
+from common.messages import (
+    ERROR_CODES,
+    CommandReply,
+    DecodeError,
+    ErrorReply,
+    Message,
+    ServiceStats,
+    decode,
+    encode,
+)
 
 M = TypeVar("M", bound=Message)
 log = logging.getLogger("scout.bus")
@@ -138,6 +147,17 @@ def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])
+
+
+class RequestError(Exception):
+    """Raised by a queryable or command handler to answer with a structured error instead of a reply: ``code`` one
+    of ``common.messages.ERROR_CODES``, ``field`` the request's offending field path (``""``: none)."""
+
+    def __init__(self, code: str, reason: str, *, field: str = "") -> None:
+        if code not in ERROR_CODES:
+            raise ValueError(f"unknown error code {code!r}")
+        super().__init__(reason)
+        self.code, self.reason, self.field = code, reason, field
 
 
 class ServiceStopped(BaseException):
@@ -371,6 +391,16 @@ def _payload_bytes(payload: zenoh.ZBytes) -> bytes:
     return payload.to_bytes()
 
 
+def error_of_reply(reply: zenoh.Reply) -> ErrorReply:
+    """The ``ErrorReply`` of a Zenoh error reply; Zenoh's own errors (``Timeout``) and undecodable payloads become
+    an ``unavailable`` one with the text as its reason."""
+    raw = reply.err.payload.to_bytes() if reply.err is not None else b""
+    try:
+        return decode(ErrorReply, raw)
+    except DecodeError:
+        return ErrorReply(key="", code="unavailable", reason=raw[:200].decode("utf-8", "replace") or "error reply")
+
+
 class Mailbox(Generic[M]):
     """A one-slot, newest-wins queue between a subscriber callback and a worker thread; counts overwritten items."""
 
@@ -526,7 +556,18 @@ class Node:
             return None
 
     def _receive(self, key: str, msg_type: type[M], payload: zenoh.ZBytes, max_bytes: int) -> M | None:
-        """Check a received payload against the key's limits and decode it; None (rejected, logged) when it fails.
+        """Check a received payload against the key's limits and decode it; None (rejected, logged) when it fails."""
+        got = self._receive_or_error(key, msg_type, payload, max_bytes)
+        return None if isinstance(got, ErrorReply) else got
+
+    def _error(self, key: str, code: str, reason: str, field: str = "") -> ErrorReply:
+        return ErrorReply(key=key, code=code, field=field, reason=reason[:1000], service=self.service,
+                          stamp_s=time.time())
+
+    def _receive_or_error(self, key: str, msg_type: type[M], payload: zenoh.ZBytes,
+                          max_bytes: int) -> M | ErrorReply:
+        """Check a received payload against the key's limits and decode it; the ``ErrorReply`` saying why (the
+        rejection logged and counted) when it fails.
 
         Order matters for memory: the length is read from Zenoh's buffer before it is copied into Python
         (``len`` of a ``ZBytes`` copies nothing), and the declared array shapes and list lengths are read from the
@@ -534,23 +575,42 @@ class Node:
         limit = self.limits.get(key)
         size = len(payload)
         self.count("rx_bytes", size)  # common.memory.RX_BYTES: drives the heap trimmer under unbroken traffic
+        reason: str | None = None
         if size > max_bytes:
-            self.reject(key, f"payload of {size} bytes exceeds the {max_bytes}-byte limit")
-            return None
-        if limit is not None and size > limit.max_bytes:
-            self.reject(key, f"payload of {size} bytes exceeds the {limit.max_bytes}-byte limit for {limit.source}")
-            return None
+            reason = f"payload of {size} bytes exceeds the {max_bytes}-byte limit"
+        elif limit is not None and size > limit.max_bytes:
+            reason = f"payload of {size} bytes exceeds the {limit.max_bytes}-byte limit for {limit.source}"
+        if reason is not None:
+            self.reject(key, reason)
+            return self._error(key, "too_large", reason)
         data = _payload_bytes(payload)
         if limit is not None:
             reason = check_declared_shapes(data, limit)
             if reason is not None:
                 self.reject(key, reason)
-                return None
+                return self._error(key, "too_large", reason, field=reason.split(":", 1)[0])
         try:
             return decode(msg_type, data)
         except DecodeError as exc:
             self.reject(key, exc.reason)
-            return None
+            return self._error(key, exc.code, exc.reason, exc.field)
+
+    def _answer(self, rel: str, handler: Callable[[Any], Message | None], request: Any) -> Message:
+        """The handler's reply, or the ``ErrorReply`` that stands for it: ``RequestError`` raised by the handler
+        (counted as a rejection), None (``unavailable``) or any other exception (``internal``, logged with its
+        traceback and counted: it never reaches Zenoh's threads)."""
+        try:
+            reply = handler(request)
+        except RequestError as exc:
+            self.reject(rel, exc.reason)
+            return self._error(rel, exc.code, exc.reason, exc.field)
+        except Exception as exc:
+            self.count(f"errors.query.{rel}")
+            self.log.exception("handler failed", extra=kv(where=f"query.{rel}"))
+            return self._error(rel, "internal", f"{self.service} failed answering {rel}: {type(exc).__name__}")
+        if reply is None:
+            return self._error(rel, "unavailable", f"{self.service} has no {rel} to answer with yet")
+        return reply
 
     # -- pub/sub --------------------------------------------------------------------------------------------------
     def publisher(self, rel: str, *, block: bool = False) -> TypedPublisher[Any]:
@@ -610,7 +670,10 @@ class Node:
         return box
 
     def queryable(self, rel: str, handler: Callable[[Any], Message | None]) -> None:
-        """Answer queries on ``rel``; ``handler(request_or_None)`` returns the reply message, or None if unavailable."""
+        """Answer queries on ``rel``; ``handler(request_or_None)`` returns the reply message, None if unavailable,
+        or raises ``RequestError``. Every error is answered with an ``ErrorReply`` as the error reply's payload:
+        an undecodable or oversized request (its code, field and reason), ``unavailable``, ``rejected``,
+        ``internal``."""
         spec = K.KEYS[rel]
 
         def on_query(query: zenoh.Query) -> None:
@@ -618,16 +681,58 @@ class Node:
             request = None
             if spec.request is not None:
                 payload = query.payload if query.payload is not None else zenoh.ZBytes(b"")
-                request = self._receive(rel, spec.request, payload, spec.max_bytes)
-                if request is None:
-                    query.reply_err("bad request")
+                request = self._receive_or_error(rel, spec.request, payload, spec.max_bytes)
+                if isinstance(request, ErrorReply):
+                    query.reply_err(encode(request))
                     return
-            reply = self._guarded(f"query.{rel}", handler, request)
-            if reply is None:
-                query.reply_err("unavailable")
+            reply = self._answer(rel, handler, request)
+            if isinstance(reply, ErrorReply):
+                query.reply_err(encode(reply))
             else:
                 query.reply(query.key_expr, encode(reply))
 
+        self._entities.append(self.session.declare_queryable(self.key(rel), on_query))
+
+    def command(self, rel: str, handler: Callable[[Any], CommandReply]) -> None:
+        """Take commands on a command key (``KeySpec.answers``) both ways, and answer every one of them with a
+        ``CommandReply``: a query carrying the command gets it as its reply; a put gets it published on
+        ``<rel>_reply``. A command that does not decode is rejected without calling ``handler``; ``handler``
+        returns the reply (accepted or not) or raises ``RequestError``."""
+        spec = K.KEYS[rel]
+        if spec.answers is not CommandReply:
+            raise ValueError(f"{rel} is not a command key")
+        reply_pub = self.publisher(K.reply_key(rel))
+
+        def answer(payload: zenoh.ZBytes) -> CommandReply:
+            cmd = self._receive_or_error(rel, spec.message, payload, spec.max_bytes)
+            if isinstance(cmd, ErrorReply):
+                return CommandReply(mission_id="", command="", accepted=False, code=cmd.code, field=cmd.field,
+                                    reason=cmd.reason, stamp_s=cmd.stamp_s)
+            reply = self._answer(rel, handler, cmd)
+            if isinstance(reply, ErrorReply):
+                return CommandReply(mission_id=getattr(cmd, "mission_id", ""), command=getattr(cmd, "command", ""),
+                                    accepted=False, code=reply.code, field=reply.field, reason=reply.reason,
+                                    stamp_s=reply.stamp_s)
+            if not isinstance(reply, CommandReply):
+                raise TypeError(f"{rel}: the handler returned {type(reply).__name__}, not CommandReply")
+            return reply
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            self.count(f"rx.{rel}")
+            reply = self._guarded(f"sub.{rel}", answer, sample.payload)
+            if reply is not None:
+                reply_pub.put(reply)
+
+        def on_query(query: zenoh.Query) -> None:
+            self.count(f"query.{rel}")
+            payload = query.payload if query.payload is not None else zenoh.ZBytes(b"")
+            reply = self._guarded(f"query.{rel}", answer, payload)
+            if reply is None:
+                query.reply_err(encode(self._error(rel, "internal", f"{self.service} failed answering {rel}")))
+            else:
+                query.reply(query.key_expr, encode(reply))
+
+        self._entities.append(self.session.declare_subscriber(self.key(rel), on_sample))
         self._entities.append(self.session.declare_queryable(self.key(rel), on_query))
 
     def get(self, rel: str, *, timeout_s: float, request: Message | None = None) -> Any:
@@ -641,8 +746,9 @@ class Node:
             for reply in self.session.get(self.key(rel), payload=payload, timeout=remaining):
                 answered = True
                 if reply.ok is None:
-                    err = reply.err.payload.to_string() if reply.err is not None else "?"
-                    self.log.info("query got an error reply", extra=kv(key=rel, error=err))
+                    err = error_of_reply(reply)
+                    self.log.info("query got an error reply", extra=kv(key=rel, code=err.code, field=err.field,
+                                                                       error=err.reason, service=err.service))
                     continue
                 msg = self._receive(rel, spec.message, reply.ok.payload, spec.max_bytes)
                 if msg is not None:

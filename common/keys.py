@@ -15,12 +15,20 @@ MiB = 1024 * 1024
 
 @dataclass(frozen=True)
 class KeySpec:
-    """A key's payload type, whether it is a queryable (and its request type), and its size limit."""
+    """A key's payload type, whether it is a queryable (and its request type), and its size limit.
+
+    ``answers``: a command key (put ``message`` on it) that also answers: a query carrying ``message`` gets an
+    ``answers`` reply, and every put gets one published on ``reply_key(key)``."""
 
     message: type[m.Message]
     max_bytes: int
     queryable: bool = False
     request: type[m.Message] | None = None
+    answers: type[m.Message] | None = None
+    writer: str = ""  # the service that publishes it, or serves the queryable
+    readers: tuple[str, ...] = ()  # who subscribes to it or queries it
+    block: bool = False  # congestion control BLOCK (frames, observations), else DROP
+    doc: str = ""
 
 
 FRAME = "sim/frame"
@@ -36,23 +44,39 @@ GRAPH_QUERY = "graph/query"
 GOAL = "planner/goal"
 MISSION_COMMAND = "mission/command"
 MISSION_STATUS = "mission/status"
+MISSION_COMMAND_REPLY = "mission/command_reply"
 ALIVE = "alive"
 DIAG = "diag"
 
 KEYS: dict[str, KeySpec] = {
-    FRAME: KeySpec(m.Frame, 64 * MiB),
-    GOAL_RESULT: KeySpec(m.GoalResult, 64 * 1024),
-    GROUND_TRUTH: KeySpec(m.GroundTruth, 4 * MiB, queryable=True),
-    ROBOT: KeySpec(m.RobotDescription, 64 * 1024, queryable=True),
-    OCCUPANCY: KeySpec(m.OccupancyMap, 16 * MiB, queryable=True),
-    VOCABULARY: KeySpec(m.Vocabulary, 16 * MiB, queryable=True),
-    OBSERVATIONS: KeySpec(m.Observations, 64 * MiB),
-    GRAPH_UPDATE: KeySpec(m.SceneGraph, 32 * MiB),
-    GRAPH_STATE: KeySpec(m.SceneGraph, 32 * MiB, queryable=True),
-    GRAPH_QUERY: KeySpec(m.GraphQueryResult, 1 * MiB, queryable=True, request=m.GraphQuery),
-    GOAL: KeySpec(m.Goal, 64 * 1024),
-    MISSION_COMMAND: KeySpec(m.MissionCommand, 64 * 1024),
-    MISSION_STATUS: KeySpec(m.MissionStatus, 1 * MiB),
+    FRAME: KeySpec(m.Frame, 64 * MiB, writer="sim", readers=("perception", "graph"), block=True,
+                   doc="one posed RGB-D frame per goal reached"),
+    GOAL_RESULT: KeySpec(m.GoalResult, 64 * 1024, writer="sim", readers=("planner", "perception", "graph"),
+                         doc="the outcome of every goal, published after its frame"),
+    GROUND_TRUTH: KeySpec(m.GroundTruth, 4 * MiB, queryable=True, writer="sim", readers=("launcher", "perception"),
+                          doc="the scene's objects and relations (evaluation; the simulated sensor)"),
+    ROBOT: KeySpec(m.RobotDescription, 64 * 1024, queryable=True, writer="sim", readers=("planner",),
+                   doc="camera and footprint of the robot"),
+    OCCUPANCY: KeySpec(m.OccupancyMap, 16 * MiB, queryable=True, writer="sim", readers=("planner", "launcher"),
+                       doc="the prior 2D map"),
+    VOCABULARY: KeySpec(m.Vocabulary, 16 * MiB, queryable=True, writer="perception", readers=("graph",),
+                        doc="the label set and its text embeddings"),
+    OBSERVATIONS: KeySpec(m.Observations, 64 * MiB, writer="perception", readers=("graph",), block=True,
+                          doc="the object observations of one frame"),
+    GRAPH_UPDATE: KeySpec(m.SceneGraph, 32 * MiB, writer="graph", readers=("planner", "launcher"),
+                          doc="the scene graph after each integrated frame"),
+    GRAPH_STATE: KeySpec(m.SceneGraph, 32 * MiB, queryable=True, writer="graph", readers=("planner", "launcher"),
+                         doc="the current scene graph, on request"),
+    GRAPH_QUERY: KeySpec(m.GraphQueryResult, 1 * MiB, queryable=True, request=m.GraphQuery, writer="graph",
+                         readers=("any client",), doc="free-text lookup of nodes"),
+    GOAL: KeySpec(m.Goal, 64 * 1024, writer="planner", readers=("sim",), doc="the next viewpoint"),
+    MISSION_COMMAND: KeySpec(m.MissionCommand, 64 * 1024, answers=m.CommandReply, writer="launcher",
+                             readers=("planner",),
+                             doc="start or stop a mission (put, or query for the reply); served by the planner"),
+    MISSION_COMMAND_REPLY: KeySpec(m.CommandReply, 64 * 1024, writer="planner", readers=("launcher",),
+                                   doc="the planner's accept/reject of every command put on mission/command"),
+    MISSION_STATUS: KeySpec(m.MissionStatus, 1 * MiB, writer="planner", readers=("launcher",),
+                            doc="mission progress, every step and once at the end"),
 }
 
 SERVICES = ("sim", "perception", "graph", "planner")
@@ -63,6 +87,11 @@ def full_key(robot: str, key: str) -> str:
     if not robot or "/" in robot or any(c in robot for c in "*$?#"):
         raise ValueError(f"invalid robot name {robot!r}")
     return f"scout/{robot}/{key}"
+
+
+def reply_key(key: str) -> str:
+    """Where the replies to puts on a command key are published: ``<key>_reply`` (``mission/command_reply``)."""
+    return f"{key}_reply"
 
 
 def diag_key(robot: str, service: str) -> str:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -65,12 +66,37 @@ RELATIONS = ("on", "inside", "belong", "next_to")
 BELIEF_MODELS = ("paper", "dirichlet")
 
 
-class DecodeError(ValueError):
-    """A payload that is not a valid message; ``reason`` says why in one line."""
+#: Codes of a structured error (``ErrorReply.code``, a rejected ``CommandReply.code``), what a client may branch on.
+ERROR_CODES: dict[str, str] = {
+    "malformed": "the payload is not a msgpack map (garbage, truncated, an extension type)",
+    "unsupported_schema": "the envelope's schema is not this build's SCHEMA_VERSION",
+    "wrong_type": "the envelope's type tag is not the message this key carries",
+    "invalid_field": "a field is missing, of the wrong type, out of its range or breaks a cross-field rule",
+    "too_large": "the payload, or an array's or list's declared size, exceeds the key's limit",
+    "rejected": "a valid request the service refuses in its current state (e.g. an embedding of the wrong size)",
+    "unavailable": "the service has nothing to answer yet (e.g. no graph, no vocabulary)",
+    "internal": "the service failed while answering (a bug: its log has the traceback)",
+}
 
-    def __init__(self, reason: str) -> None:
+# A reason that starts with a field path ("goal_id: ...", "observations[0].mask: ...", "'junk': ...") names it.
+_FIELD_PATH = re.compile(r"^'?([A-Za-z_][A-Za-z0-9_]*(?:\[\d*\]|\.[A-Za-z_][A-Za-z0-9_]*)*)'?: ")
+
+
+def field_of_reason(reason: str) -> str:
+    """The field path a rejection reason starts with (``"goal_id: expected int"`` -> ``"goal_id"``), or ``""``."""
+    found = _FIELD_PATH.match(reason)
+    return found.group(1) if found else ""
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message; ``reason`` says why in one line, ``code`` is one of ``ERROR_CODES``
+    and ``field`` the offending field path (``""`` when the payload as a whole is at fault)."""
+
+    def __init__(self, reason: str, *, code: str = "invalid_field", field: str | None = None) -> None:
         super().__init__(reason)
         self.reason = reason
+        self.code = code
+        self.field = field_of_reason(reason) if field is None else field
 
 
 @dataclass(frozen=True)
@@ -156,7 +182,7 @@ def encode(msg: Message) -> bytes:
 
 
 def _refuse_ext(code: int, data: bytes) -> Any:
-    raise DecodeError(f"msgpack extension type {code} is not accepted")
+    raise DecodeError(f"msgpack extension type {code} is not accepted", code="malformed", field="")
 
 
 def _check_array(arr: np.ndarray, spec: ArraySpec, path: str) -> None:
@@ -323,20 +349,22 @@ def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
     except DecodeError:
         raise
     except (msgpack.exceptions.ExtraData, msgpack.exceptions.UnpackException, ValueError, TypeError) as exc:
-        raise DecodeError(f"not valid msgpack: {type(exc).__name__}: {exc}") from exc
+        raise DecodeError(f"not valid msgpack: {type(exc).__name__}: {exc}", code="malformed", field="") from exc
     if not isinstance(raw, dict):
-        raise DecodeError(f"top level must be a map, got {type(raw).__name__}")
+        raise DecodeError(f"top level must be a map, got {type(raw).__name__}", code="malformed", field="")
     schema = raw.get("schema")
     if type(schema) is not int:  # 1.0 == 1 and True == 1 in Python: neither is the version number 1
-        raise DecodeError(f"schema: must be the integer {SCHEMA_VERSION}, got {schema!r} ({type(schema).__name__})")
+        raise DecodeError(f"schema: must be the integer {SCHEMA_VERSION}, got {schema!r} ({type(schema).__name__})",
+                          code="unsupported_schema")
     if schema != SCHEMA_VERSION:
         raise DecodeError(
             f"schema version {schema!r} is not supported (this build reads version {SCHEMA_VERSION}); "
-            "run the same SCOUT release on every service"
+            "run the same SCOUT release on every service", code="unsupported_schema", field="schema"
         )
     tag = raw.get("type")
     if tag != cls.TYPE:  # type: ignore[attr-defined]
-        raise DecodeError(f"expected message type {cls.TYPE!r}, got {tag!r}")  # type: ignore[attr-defined]
+        raise DecodeError(f"expected message type {cls.TYPE!r}, got {tag!r}",  # type: ignore[attr-defined]
+                          code="wrong_type", field="type")
     cls._check_wire(raw)  # type: ignore[attr-defined]
     msg = _dataclass_from_wire(raw, cls, "")
     validate(msg)
@@ -678,9 +706,9 @@ class GraphQuery(Message):
 
     def _check(self) -> None:
         if not self.text.strip():
-            raise DecodeError("query text is empty")
+            raise DecodeError("text: the query text is empty")
         if not 1 <= self.top_k <= 1000:
-            raise DecodeError(f"top_k must be in [1, 1000], got {self.top_k}")
+            raise DecodeError(f"top_k: must be in [1, 1000], got {self.top_k}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -777,6 +805,50 @@ class ServiceStats(Message):
     counters: dict[str, int]
 
 
+@dataclass(frozen=True, kw_only=True)
+class ErrorReply(Message):
+    """The error reply of every queryable (Zenoh's ``reply_err`` payload): why a request got no answer.
+
+    ``code`` is one of ``ERROR_CODES``; ``field`` the offending field path of the request (``""`` when the request
+    as a whole is at fault or the error is the service's); ``reason`` one human-readable line."""
+
+    TYPE: ClassVar[str] = "bus.error"
+    key: str  # the robot-relative key the request went to (``graph/query``)
+    code: str
+    field: str = ""
+    reason: str
+    service: str = ""  # the service that answered
+    stamp_s: float = 0.0
+
+    def _check(self) -> None:
+        if self.code not in ERROR_CODES:
+            raise DecodeError(f"code: must be one of {list(ERROR_CODES)}, got {self.code[:40]!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CommandReply(Message):
+    """The planner's answer to one ``mission/command``: accepted, or rejected with a code, a field and a reason.
+
+    A query on ``mission/command`` gets it as its (ok) reply; a put on ``mission/command`` gets it published on
+    ``mission/command_reply``. ``mission_id`` and ``command`` echo the command (``""`` when it could not be
+    decoded); ``code`` is ``""`` when accepted, else one of ``ERROR_CODES``."""
+
+    TYPE: ClassVar[str] = "mission.command_reply"
+    mission_id: str
+    command: str
+    accepted: bool
+    code: str = ""
+    field: str = ""
+    reason: str = ""
+    stamp_s: float = 0.0
+
+    def _check(self) -> None:
+        if self.accepted != (self.code == ""):
+            raise DecodeError(f"code: must be empty exactly when accepted, got {self.code[:40]!r}")
+        if self.code and self.code not in ERROR_CODES:
+            raise DecodeError(f"code: must be one of {list(ERROR_CODES)}, got {self.code[:40]!r}")
+
+
 ALL_MESSAGES: tuple[type[Message], ...] = (
     ServiceStats,
     Frame,
@@ -792,4 +864,6 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     GraphQueryResult,
     MissionCommand,
     MissionStatus,
+    ErrorReply,
+    CommandReply,
 )

@@ -75,6 +75,10 @@ def sample_messages(*, width: int = 64, height: int = 48) -> dict[str, m.Message
             m.QueryMatch(node_id=2, label="mug", score=0.7, center=np.array([1.0, 2.0, 0.45]))]),
         K.MISSION_COMMAND: m.MissionCommand(command="start", mission_id="m1", method="scout", max_observations=50,
                                             seed=3),
+        K.MISSION_COMMAND_REPLY: m.CommandReply(mission_id="m1", command="start", accepted=False,
+                                                code="invalid_field", field="max_observations",
+                                                reason="max_observations: 0 is outside the allowed range [1, 10000]",
+                                                stamp_s=13.05),
         K.MISSION_STATUS: m.MissionStatus(mission_id="m1", method="scout", step=4, max_steps=50, coverage=0.42,
                                           mean_entropy=0.9, max_entropy=1.6, n_nodes=2, n_edges=1, converged=False,
                                           done=False, reason="", path_length_m=3.2, goal=goal,
@@ -89,13 +93,20 @@ def sample_requests() -> dict[str, m.Message]:
     return {K.GRAPH_QUERY: m.GraphQuery(text="where is the mug?", top_k=3)}
 
 
+def sample_errors() -> dict[str, m.Message]:
+    """Error replies: what a queryable answers a bad request with, per key."""
+    return {K.GRAPH_QUERY: m.ErrorReply(key=K.GRAPH_QUERY, code="invalid_field", field="top_k",
+                                        reason="top_k: must be in [1, 1000], got 0", service="graph", stamp_s=13.2)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--write-golden", type=Path, required=True, metavar="DIR")
     args = p.parse_args()
     args.write_golden.mkdir(parents=True, exist_ok=True)
     extra = {"diag": m.ServiceStats(service="graph", uptime_s=3.5, counters={"rx.sim/frame": 4}),
-             "graph/query.request": sample_requests()[K.GRAPH_QUERY]}
+             "graph/query.request": sample_requests()[K.GRAPH_QUERY],
+             "graph/query.error": sample_errors()[K.GRAPH_QUERY]}
     for key, msg in {**sample_messages(), **extra}.items():
         (args.write_golden / (key.replace("/", "__") + ".msgpack")).write_bytes(m.encode(msg))
         print("wrote", key)

@@ -37,7 +37,7 @@ ROLES: dict[str, Role] = {
     "sim": Role(publishes=(K.FRAME, K.GOAL_RESULT), serves=(K.OCCUPANCY, K.ROBOT, K.GROUND_TRUTH)),
     "perception": Role(publishes=(K.OBSERVATIONS,), serves=(K.VOCABULARY,)),
     "graph": Role(publishes=(K.GRAPH_UPDATE,), serves=(K.GRAPH_STATE, K.GRAPH_QUERY)),
-    "planner": Role(publishes=(K.GOAL, K.MISSION_STATUS)),
+    "planner": Role(publishes=(K.GOAL, K.MISSION_STATUS, K.MISSION_COMMAND_REPLY), serves=(K.MISSION_COMMAND,)),
     "launcher": Role(publishes=(K.MISSION_COMMAND,)),
     "bus-tool": Role(),
 }
@@ -48,7 +48,7 @@ DELIVER_MESSAGES = ["put", "delete", "reply", "liveliness_token", "declare_query
 
 def validate_roles(roles: Mapping[str, Role]) -> None:
     """Raise ValueError unless every key is a known key of the right kind and every key has exactly one writer."""
-    owner: dict[str, str] = {}
+    owner: dict[tuple[str, str], str] = {}
     for name, role in roles.items():
         if not name or any(c in name for c in "/*$?#"):  # a role name becomes one key chunk: alive/<name>
             raise ValueError(f"invalid role name {name!r}")
@@ -56,12 +56,14 @@ def validate_roles(roles: Mapping[str, Role]) -> None:
             if key not in K.KEYS or K.KEYS[key].queryable:
                 raise ValueError(f"role {name}: {key!r} is not a published key of common.keys")
         for key in role.serves:
-            if key not in K.KEYS or not K.KEYS[key].queryable:
-                raise ValueError(f"role {name}: {key!r} is not a queryable key of common.keys")
-        for key in (*role.publishes, *role.serves):
-            if key in owner:
-                raise ValueError(f"{key!r} is written by both {owner[key]} and {name}")
-            owner[key] = name
+            if key not in K.KEYS or not (K.KEYS[key].queryable or K.KEYS[key].answers):
+                raise ValueError(f"role {name}: {key!r} is not a queryable or command key of common.keys")
+        # A command key (``answers``) has one publisher (who commands) and one server (who answers queries on it).
+        for kind, keys in (("publish", role.publishes), ("serve", role.serves)):
+            for key in keys:
+                if (kind, key) in owner:
+                    raise ValueError(f"{key!r} is written by both {owner[kind, key]} and {name}")
+                owner[kind, key] = name
 
 
 def _prefixed(namespace: str, robots: Iterable[str], rel_keys: Iterable[str]) -> list[str]:

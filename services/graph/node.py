@@ -12,7 +12,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 
 from common import keys as K
-from common.bus import Node
+from common.bus import Node, RequestError
 from common.log import kv
 from common.memory import node_trimmer
 from common.messages import Frame, GoalResult, GraphQuery, GraphQueryResult, Observations, SceneGraph, Vocabulary
@@ -199,9 +199,9 @@ class GraphService:
         with self.lock:
             try:
                 matches = self.core.query(request.text, top_k=request.top_k, embedding=request.embedding)
-            except ValueError as exc:
-                self.node.reject(K.GRAPH_QUERY, str(exc))
-                return None
+            except ValueError as exc:  # e.g. an embedding of another size than the vocabulary's
+                field = "embedding" if request.embedding is not None else ""
+                raise RequestError("rejected", str(exc), field=field) from exc
         return GraphQueryResult(text=request.text, matches=matches)
 
     # -- worker -------------------------------------------------------------------------------------------------

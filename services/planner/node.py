@@ -1,8 +1,10 @@
 """The planner service on the bus: mission commands in, goals and mission status out.
 
-Subscribes ``mission/command``, ``sim/goal_result`` and ``graph/update``; queries ``map/occupancy``, ``sim/robot``
-and ``graph/state``; publishes ``planner/goal`` and ``mission/status``. Missions run on one worker thread
-(``run_mission`` from the pure core); zenoh callbacks only file messages into thread-safe buffers.
+Takes ``mission/command`` (puts, answered on ``mission/command_reply``, and queries, answered directly: a
+``CommandReply`` for every command), subscribes ``sim/goal_result`` and ``graph/update``; queries
+``map/occupancy``, ``sim/robot`` and ``graph/state``; publishes ``planner/goal`` and ``mission/status``. Missions
+run on one worker thread (``run_mission`` from the pure core); zenoh callbacks only file messages into thread-safe
+buffers.
 """
 
 from __future__ import annotations
@@ -17,11 +19,12 @@ from collections.abc import Callable
 from pathlib import Path
 
 from common import keys as K
-from common.bus import Node
+from common.bus import Node, RequestError
 from common.fileio import atomic_write_bytes
 from common.log import kv
 from common.memory import node_trimmer
 from common.messages import (
+    CommandReply,
     Goal,
     GoalResult,
     MissionCommand,
@@ -224,19 +227,19 @@ class PlannerService:
         self.status_pub = node.publisher(K.MISSION_STATUS)
         node.subscribe(K.GOAL_RESULT, lambda r: self.results.put(r.goal_id, r))
         node.subscribe(K.GRAPH_UPDATE, lambda g: self.updates.put(g.frame_id, g))
-        node.subscribe(K.MISSION_COMMAND, self._on_command)
+        node.command(K.MISSION_COMMAND, self._on_command)  # every command answered with a CommandReply
         node.watch_alive(self._on_alive)
         self.io = BusMissionIO(node, cfg, self.goal_pub, self.status_pub, self.results, self.updates, self.abort,
                                self._restarts, self._restarts_lock)
         self.worker = threading.Thread(target=self._work, name="planner-mission", daemon=True)
 
-    def _on_command(self, cmd: MissionCommand) -> None:
+    def _on_command(self, cmd: MissionCommand) -> CommandReply:
         if cmd.command == "start" and cmd.method not in METHODS:
-            self.node.reject(K.MISSION_COMMAND, f"unknown method {cmd.method!r}")
-            return
+            raise RequestError("invalid_field", f"method: unknown method {cmd.method!r}", field="method")
         self.node.count(f"command.{cmd.command}")
         self.abort.set()  # a start or a stop ends the running mission
         self.commands.put(cmd)
+        return CommandReply(mission_id=cmd.mission_id, command=cmd.command, accepted=True, stamp_s=time.time())
 
     def _on_alive(self, service: str, alive: bool) -> None:
         if service not in ("sim", "graph", "perception"):

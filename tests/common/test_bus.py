@@ -83,7 +83,8 @@ def test_queryable_answers_rejects_bad_requests_and_reports_unavailable(bus: Loo
         assert reply is not None and m.encode(reply) == m.encode(answer)
         assert client.get(K.GRAPH_QUERY, timeout_s=3.0, request=m.GraphQuery(text="mug?")) is None
         replies = list(client.session.get(client.key(K.GRAPH_QUERY), payload=b"junk", timeout=3.0))
-        assert [r.err.payload.to_string() for r in replies if r.err is not None] == ["bad request"]
+        errors = [m.decode(m.ErrorReply, r.err.payload.to_bytes()) for r in replies if r.err is not None]
+        assert [(e.key, e.code, e.service) for e in errors] == [(K.GRAPH_QUERY, "malformed", "svc")]
         assert svc.counters[f"rejected.{K.GRAPH_QUERY}"] == 1
         assert client.get(K.OCCUPANCY, timeout_s=3.0) is None
         ready.set()

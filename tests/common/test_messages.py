@@ -11,7 +11,7 @@ import pytest
 
 from common import keys as K
 from common import messages as m
-from common.samples import sample_messages, sample_requests
+from common.samples import sample_errors, sample_messages, sample_requests
 
 GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden"
 SAMPLES = sample_messages()
@@ -37,6 +37,7 @@ def assert_same(a: object, b: object, path: str = "") -> None:
 def test_every_key_has_a_sample_and_every_type_is_covered() -> None:
     assert set(SAMPLES) == set(K.KEYS)
     covered = {type(msg) for msg in SAMPLES.values()} | {type(r) for r in sample_requests().values()}
+    covered |= {type(e) for e in sample_errors().values()}
     assert covered | {m.ServiceStats} == set(m.ALL_MESSAGES)
 
 

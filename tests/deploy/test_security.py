@@ -18,7 +18,8 @@ def _rule(acl: dict, rule_id: str) -> dict:
 
 def test_every_key_has_exactly_one_writer_and_every_service_a_role() -> None:
     writers = [key for role in ROLES.values() for key in (*role.publishes, *role.serves)]
-    assert sorted(writers) == sorted(K.KEYS)
+    commands = [key for key, spec in K.KEYS.items() if spec.answers is not None]  # one commands, one answers
+    assert sorted(writers) == sorted([*K.KEYS, *commands])
     assert set(K.SERVICES) <= set(ROLES)
 
 
@@ -48,7 +49,9 @@ def test_reading_is_open_but_only_on_scout_keys() -> None:
     acl = access_control()
     assert _rule(acl, "read")["key_exprs"] == ["scout/**"]
     assert _rule(acl, "deliver")["flows"] == ["egress"]
-    assert _rule(acl, "planner-publish")["key_exprs"] == ["scout/*/planner/goal", "scout/*/mission/status"]
+    assert _rule(acl, "planner-publish")["key_exprs"] == ["scout/*/planner/goal", "scout/*/mission/status",
+                                                          "scout/*/mission/command_reply"]
+    assert "scout/*/mission/command" in _rule(acl, "planner-serve")["key_exprs"]  # queries on the command key
     assert "planner-publish" in next(p["rules"] for p in acl["policies"] if p["id"] == "planner")
     assert "bus-tool-publish" not in {r["id"] for r in acl["rules"]}  # read-only tool
     assert all("cert_common_names" not in s for s in access_control(mtls=False)["subjects"])
@@ -57,7 +60,7 @@ def test_reading_is_open_but_only_on_scout_keys() -> None:
 @pytest.mark.parametrize("roles, message", [
     ({"x": Role(publishes=("planner/goalz",))}, "not a published key"),
     ({"x": Role(publishes=(K.GRAPH_STATE,))}, "not a published key"),
-    ({"x": Role(serves=(K.GOAL,))}, "not a queryable key"),
+    ({"x": Role(serves=(K.GOAL,))}, "not a queryable or command key"),
     ({"a": Role(publishes=(K.GOAL,)), "b": Role(publishes=(K.GOAL,))}, "written by both"),
     ({"a/b": Role()}, "invalid role name"),
 ])
