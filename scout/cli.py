@@ -694,6 +694,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("sim", help="simulator tools: scout sim snapshot --scenario NAME --out DIR", add_help=False)
     sub.add_parser("scenes", help="scout scenes generate --suite test --out DIR | scout scenes validate PATH ...",
                    add_help=False)
+    sub.add_parser("protocol", help="docs/protocol.md and the JSON Schemas: scout protocol --write | --check",
+                   add_help=False)
     return p
 
 
@@ -705,6 +707,10 @@ def main(argv: list[str] | None = None) -> int:
         from scout import scenes
 
         return scenes.main(argv[1:])
+    if argv[:1] == ["protocol"]:
+        from scout import protocol
+
+        return protocol.main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.cmd in ("run", "up", "eval"):
         setup_logging("scout", level="WARNING")
