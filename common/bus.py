@@ -737,7 +737,14 @@ class Node:
 
     def get(self, rel: str, *, timeout_s: float, request: Message | None = None) -> Any:
         """Query ``rel`` and return the first valid reply, or None (logged) on timeout, error or no queryable."""
+        reply = self.query(rel, timeout_s=timeout_s, request=request)
+        return None if isinstance(reply, ErrorReply) else reply
+
+    def query(self, rel: str, *, timeout_s: float, request: Message | None = None) -> Any:
+        """Query ``rel``: the first valid reply, else the service's ``ErrorReply`` when it answered with one (logged),
+        else None (timeout, no queryable)."""
         spec = K.KEYS[rel]
+        error: ErrorReply | None = None
         payload = encode(request) if request is not None else None
         deadline = time.monotonic() + timeout_s
         while True:
@@ -749,6 +756,8 @@ class Node:
                     err = error_of_reply(reply)
                     self.log.info("query got an error reply", extra=kv(key=rel, code=err.code, field=err.field,
                                                                        error=err.reason, service=err.service))
+                    if err.key:  # the service's own ErrorReply (not Zenoh's "Timeout")
+                        error = err
                     continue
                 msg = self._receive(rel, spec.message, reply.ok.payload, spec.max_bytes)
                 if msg is not None:
@@ -758,6 +767,8 @@ class Node:
             if answered or time.monotonic() + 0.1 >= deadline or self.stopping.is_set():
                 break
             time.sleep(0.1)
+        if error is not None:
+            return error
         self.log.info("query returned nothing", extra=kv(key=rel, timeout_s=timeout_s))
         return None
 

@@ -30,6 +30,9 @@ from scout.launcher import ServiceSpec, Supervisor
 
 log = logging.getLogger("scout.stack")
 
+#: Where a stack that starts its own hub writes the hub's endpoint, in its output folder (one line).
+ENDPOINT_FILE = "endpoint.txt"
+
 
 @dataclass(kw_only=True)
 class LauncherConfig:
@@ -100,7 +103,10 @@ class Stack:
     def _service_specs(self, endpoint: str, state_dir: Path) -> list[ServiceSpec]:
         o = self.opts
         bus_env = {
-            "SCOUT_BUS__MODE": "peer",
+            # Client mode, as in compose: every service talks only through the launcher's hub on loopback and
+            # listens on no socket of its own (peers listened on every interface at a random port and meshed over
+            # the host's external address).
+            "SCOUT_BUS__MODE": "client",
             "SCOUT_BUS__CONNECT": endpoint,
             "SCOUT_BUS__ROBOT": o.robot,
             "SCOUT_BUS__NAMESPACE": o.namespace,
@@ -139,7 +145,9 @@ class Stack:
         self.node.open()
         if not o.connect:
             self.endpoint = bus.listen[0]
-            self.on_event(f"hub listening on {self.endpoint} (other tools: --connect {self.endpoint})")
+            ns = f" --namespace {o.namespace}" if o.namespace else ""
+            self.on_event(f"hub listening on {self.endpoint} (other tools: --connect {self.endpoint}{ns})")
+            (o.out_dir / ENDPOINT_FILE).write_text(self.endpoint + "\n")
             try:
                 self.state_dir = self._prepare_state_dir()
                 self.supervisor = Supervisor(self._service_specs(bus.listen[0], self.state_dir),

@@ -141,3 +141,13 @@ def test_commands_are_answered_on_query_and_on_the_reply_key(bus: LoopbackBus, c
         assert (second.accepted, second.mission_id) == (True, "m1")
         assert {c.mission_id for c in taken} == {"m1"} and len(taken) >= 3  # readiness probe, query, put
         assert svc.counters[f"rejected.{K.MISSION_COMMAND}"] >= 3
+
+
+def test_node_query_returns_the_error_reply_and_get_returns_none(bus: LoopbackBus, client: Node) -> None:
+    with Node("svc", bus.peer_config(), handle_signals=False) as svc:
+        svc.queryable(K.GRAPH_STATE, lambda _req: None)
+        assert wait_until(lambda: isinstance(client.query(K.GRAPH_STATE, timeout_s=2.0), m.ErrorReply),
+                          timeout_s=10.0)
+        err = client.query(K.GRAPH_STATE, timeout_s=2.0)
+        assert (err.code, err.service) == ("unavailable", "svc")
+        assert client.get(K.GRAPH_STATE, timeout_s=2.0) is None
