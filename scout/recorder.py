@@ -1,8 +1,11 @@
 """Record every bus message of a mission to an MCAP file, and replay it onto the bus later.
 
 MCAP is the ROS 2 bag format (Foxglove and Rerun read it). Each robot-relative key is a channel (topic
-``planner/goal``...), message encoding ``msgpack``, schema named after the SCOUT message type with encoding
-``scout-msgpack/<schema version>``; payloads are stored exactly as they travelled, so a replay is byte-identical.
+``planner/goal``...), message encoding ``msgpack``; its schema is named after the SCOUT message type
+(``planner.goal``) and carries that message's JSON Schema (schema encoding ``jsonschema``, the files of
+``common/schemas``), so a reader needs only ``mcap``, ``msgpack`` and the recording itself (a ``bin`` field is bytes
+where the schema's JSON view says base64 text). A payload that is not a SCOUT message is stored on a channel
+of the same topic without a schema. Payloads are stored exactly as they travelled, so a replay is byte-identical.
 
 Replaying only the sensor side (``--keys sim/frame sim/goal_result``) onto a bus where perception and graph run
 re-processes a mission with another perception backend or graph setting, without the simulator: this is also how
@@ -26,10 +29,12 @@ from mcap.writer import Writer
 from common import keys as K
 from common.bus import Node
 from common.log import kv
-from common.messages import SCHEMA_VERSION
+from common.messages import ALL_MESSAGES, SCHEMA_VERSION
+from common.schema import json_schema, schema_text
 
 log = logging.getLogger("scout.recorder")
 ENCODING = "msgpack"
+SCHEMA_ENCODING = "jsonschema"
 
 
 def _type_tag(payload: bytes) -> str:
@@ -51,7 +56,7 @@ class Recorder:
         self._lock = threading.Lock()
         self._file: BinaryIO | None = None
         self._writer: Writer | None = None
-        self._channels: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
         self._schemas: dict[str, int] = {}
         self.count = 0
 
@@ -72,18 +77,27 @@ class Recorder:
         with self._lock:
             if self._writer is None:
                 return
-            channel = self._channels.get(key)
+            tag = _type_tag(payload)
+            channel = self._channels.get((key, tag))  # one channel per key and type: its messages fit its schema
             if channel is None:
-                tag = _type_tag(payload)
                 schema = self._schemas.get(tag)
                 if schema is None:
-                    schema = self._writer.register_schema(tag, f"scout-msgpack/{SCHEMA_VERSION}", b"")
+                    schema = self._register_schema(tag)
                     self._schemas[tag] = schema
-                channel = self._writer.register_channel(key, ENCODING, schema, {"robot": self.node.bus.robot})
-                self._channels[key] = channel
+                channel = self._writer.register_channel(key, ENCODING, schema, {
+                    "robot": self.node.bus.robot, "scout_schema_version": str(SCHEMA_VERSION)})
+                self._channels[key, tag] = channel
             self._writer.add_message(channel, log_time=now_ns, data=payload, publish_time=now_ns,
                                      sequence=self.count)
             self.count += 1
+
+    def _register_schema(self, tag: str) -> int:
+        """The MCAP schema id of a SCOUT type tag: its JSON Schema; 0 (no schema) for a payload of no known type."""
+        assert self._writer is not None
+        cls = next((c for c in ALL_MESSAGES if tag == c.TYPE), None)
+        if cls is None:
+            return 0
+        return self._writer.register_schema(tag, SCHEMA_ENCODING, schema_text(json_schema(cls)).encode())
 
     def __exit__(self, *exc: object) -> None:
         with self._lock:

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import base64
+import json
 from pathlib import Path
+
+import jsonschema
+import msgpack
+from mcap.reader import make_reader
 
 from common.bus import Node
 from common.messages import encode
@@ -39,3 +45,44 @@ def test_record_then_replay_onto_another_bus(bus: LoopbackBus, client: Node, tmp
         assert wait_until(lambda: len(got) == 3, timeout_s=10.0)
     assert got["planner/goal"] == encode(SAMPLES["planner/goal"])
     assert got["mission/status"] == encode(SAMPLES["mission/status"])
+
+
+def _jsonable(raw: object) -> object:
+    if isinstance(raw, bytes):
+        return base64.b64encode(raw).decode()
+    if isinstance(raw, dict):
+        return {k: _jsonable(v) for k, v in raw.items()}
+    if isinstance(raw, list):
+        return [_jsonable(v) for v in raw]
+    return raw
+
+
+def test_a_recording_decodes_with_mcap_and_its_own_json_schemas(bus: LoopbackBus, client: Node,
+                                                                  tmp_path: Path) -> None:
+    keys = pubsub_keys()
+    path = tmp_path / "mission.mcap"
+    with Node("recorder", bus.peer_config(), handle_signals=False) as rec_node, Recorder(rec_node, path) as rec:
+        pubs = {k: client.publisher(k, block=True) for k in keys}
+        assert wait_until(lambda: all(p.has_subscribers for p in pubs.values()), timeout_s=10.0)
+        for k in keys:
+            pubs[k].put(SAMPLES[k])
+        client.session.put(client.key("sim/frame"), b"\xc1 garbage")
+        assert wait_until(lambda: rec.count == len(keys) + 1, timeout_s=10.0)
+    # Only mcap, msgpack, jsonschema and what the file carries from here on.
+    decoded: dict[str, dict] = {}
+    schemaless = 0
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            assert channel.message_encoding == "msgpack"
+            if schema is None:
+                schemaless += 1
+                continue
+            assert schema.encoding == "jsonschema"
+            doc = json.loads(schema.data)
+            msg = msgpack.unpackb(message.data)
+            jsonschema.Draft202012Validator(doc).validate(_jsonable(msg))
+            assert msg["type"] == schema.name == doc["properties"]["type"]["const"]
+            decoded[channel.topic] = msg
+    assert schemaless == 1  # the garbage payload, kept as it travelled
+    assert sorted(decoded) == sorted(keys)
+    assert decoded["planner/goal"]["x_m"] == SAMPLES["planner/goal"].x_m
