@@ -23,7 +23,7 @@ from common import keys as K
 from common.bus import BusConfig, Node
 from common.config import ConfigError, load_config, read_file
 from common.log import setup_logging
-from common.messages import MAX_OBSERVATIONS, MAX_SEED, GraphQuery, MissionStatus
+from common.messages import MAX_OBSERVATIONS, MAX_SEED, ErrorReply, GraphQuery, MissionStatus
 from scout import runstate
 from scout.bustools import summarize
 from scout.interrupts import InterruptedRunError, SignalWatch
@@ -70,7 +70,7 @@ def format_status(st: MissionStatus) -> str:
 # What a mission writes into its folder (scout.report, the recorder, the viewer, runstate.export_final_graph). A new
 # mission in the same folder removes them first, so that nothing an earlier run left can pass for this run's result.
 MISSION_OUTPUTS = ("mission.jsonl", "graph.json", "ground_truth.json", "metrics.json", "summary.json", "entropy.png",
-                   "trajectory.png", "f1.png", "mission.mcap", "mission.rrd",
+                   "trajectory.png", "f1.png", "mission.mcap", "mission.rrd", "graph.sparkdsg.json",
                    f"{runstate.FINAL_GRAPH_DIR}/{runstate.GRAPH_STATE_FILE}")
 RECORDINGS = ("mission.mcap", "mission.rrd")  # kept from an interrupted mission: they show what happened
 # After an interrupt the services get this long to exit on SIGTERM before they are killed: the command must end
@@ -482,9 +482,12 @@ def cmd_bus(args: argparse.Namespace) -> int:
                     print(f"{args.key} needs --text", file=sys.stderr)
                     return 2
                 request = GraphQuery(text=args.text, top_k=args.top_k)
-            reply = node.get(args.key, timeout_s=args.timeout or 5.0, request=request)
+            reply = node.query(args.key, timeout_s=args.timeout or 5.0, request=request)
             if reply is None:
                 print(f"no reply on {args.key}", file=sys.stderr)
+                return 1
+            if isinstance(reply, ErrorReply):  # the service's structured error: code, field, reason
+                print(json.dumps({"key": args.key, "type": reply.TYPE, "msg": summarize(reply)}), file=sys.stderr)
                 return 1
             print(json.dumps({"key": args.key, "type": reply.TYPE, "digest": digest(reply),
                               "msg": summarize(reply)}, default=str))
@@ -696,6 +699,8 @@ def build_parser() -> argparse.ArgumentParser:
                    add_help=False)
     sub.add_parser("protocol", help="docs/protocol.md and the JSON Schemas: scout protocol --write | --check",
                    add_help=False)
+    sub.add_parser("export", help="scout export out/.../graph.json --format spark-dsg --out graph.sparkdsg.json",
+                   add_help=False)
     return p
 
 
@@ -711,6 +716,10 @@ def main(argv: list[str] | None = None) -> int:
         from scout import protocol
 
         return protocol.main(argv[1:])
+    if argv[:1] == ["export"]:
+        from scout import export
+
+        return export.main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.cmd in ("run", "up", "eval"):
         setup_logging("scout", level="WARNING")

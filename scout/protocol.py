@@ -240,6 +240,17 @@ def render() -> str:
         "|---|---|",
         *[f"| `{code}` | {meaning} |" for code, meaning in m.ERROR_CODES.items()],
         "",
+        "## Files with the same names",
+        "",
+        "A mission's `graph.json` (networkx node-link: `nodes`, `edges`, `graph`) and its Spark-DSG export "
+        "`graph.sparkdsg.json` (`spark_dsg.DynamicSceneGraph.load`; objects layer, node `O(node_id)`) carry the "
+        "`GraphNode` and `GraphEdge` fields under the names of the tables below (`node_id`, `center`, `box_min`, "
+        "`box_max`, `belief` as {label: p}, `entropy`, `relation`, ...); Spark-DSG keeps `center` and the box in its "
+        "own `position` and `bounding_box`, the label in `name` and its index in `labels` in `semantic_label`, the "
+        "rest in each node's `metadata`. MCAP recordings (`scout run --record`) store each payload as it travelled, "
+        "on one channel per key and type whose schema is the message's JSON Schema (schema encoding `jsonschema`, "
+        "message encoding `msgpack`).",
+        "",
         "## Versioning",
         "",
         f"- `schema` is the wire version ({m.SCHEMA_VERSION}); a receiver refuses any other with code "

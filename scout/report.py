@@ -2,23 +2,28 @@
 
 ``out_dir``: ``mission.jsonl`` (status stream), ``graph.json`` (final scene graph, networkx node-link JSON),
 ``ground_truth.json``, ``metrics.json`` (node/edge precision and recall, per relation, F1 against observations),
-``summary.json``, and the figures ``entropy.png``, ``trajectory.png``, ``f1.png``.
+``summary.json``, the figures ``entropy.png``, ``trajectory.png``, ``f1.png``, and ``graph.sparkdsg.json`` (the
+final graph in Spark-DSG's JSON format, when the optional ``spark-dsg`` package is installed).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 from pathlib import Path
 from typing import Any
 
 from common import keys as K
 from common.bus import Node
+from common.log import kv
 from common.messages import GroundTruth, MissionStatus, OccupancyMap, SceneGraph
 from scout.bustools import summarize
 from scout.evaluation import plots
 from scout.evaluation.metrics import score_graph
 from scout.stack import MissionRecord
+
+log = logging.getLogger("scout.report")
 
 
 def f1_over_observations(record: MissionRecord, truth: GroundTruth) -> list[tuple[int, float, float]]:
@@ -92,6 +97,21 @@ def mission_summary(
     return out
 
 
+SPARK_DSG_FILE = "graph.sparkdsg.json"
+
+
+def write_spark_export(graph: SceneGraph, path: Path) -> bool:
+    """Write the Spark-DSG export of the final graph; False (logged) when the optional spark-dsg is missing."""
+    from services.graph.spark import write_spark_dsg
+
+    try:
+        write_spark_dsg(graph, path)
+    except RuntimeError as exc:  # spark-dsg not installed: the export is optional
+        log.info("no Spark-DSG export", extra=kv(reason=str(exc)))
+        return False
+    return True
+
+
 def write_mission_outputs(
     node: Node, *, out_dir: Path, record: MissionRecord, **labels: Any
 ) -> dict[str, Any]:
@@ -107,6 +127,7 @@ def write_mission_outputs(
         from services.graph.export import scene_graph_to_node_link
 
         (out_dir / "graph.json").write_text(json.dumps(scene_graph_to_node_link(graph), indent=1))
+        write_spark_export(graph, out_dir / SPARK_DSG_FILE)
     summary = mission_summary(statuses=record.statuses, graph=graph, truth=truth, **labels)
     scene, perception = str(labels.get("scenario", "")), str(labels.get("perception", ""))
     metrics: dict[str, Any] = {"summary": summary}

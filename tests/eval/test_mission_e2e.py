@@ -10,6 +10,7 @@ import uuid
 from pathlib import Path
 
 import networkx as nx
+import pytest
 
 from common.testing import REPO_ROOT
 
@@ -33,6 +34,12 @@ def test_scout_run_writes_graph_metrics_and_plots(tmp_path: Path) -> None:
     assert summary["node_f1@10"] == metrics["f1_over_observations"][-1][1]  # ended at 3: final graph counts
     graph = nx.node_link_graph(json.loads((out / "graph.json").read_text()), edges="edges")
     assert graph.number_of_nodes() == summary["nodes"]
+    spark_dsg = pytest.importorskip("spark_dsg")  # the optional export: graph/state's graph, node by node
+    from services.graph.export import node_link_to_scene_graph
+    from services.graph.spark import differences
+
+    final = node_link_to_scene_graph(json.loads((out / "graph.json").read_text()))
+    assert differences(final, spark_dsg.DynamicSceneGraph.load(str(out / "graph.sparkdsg.json"))) == []
     for name in ("entropy.png", "trajectory.png", "f1.png", "mission.jsonl", "ground_truth.json", "mission.mcap"):
         assert (out / name).stat().st_size > 0, name
     statuses = [json.loads(line) for line in (out / "mission.jsonl").read_text().splitlines()]

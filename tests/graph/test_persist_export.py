@@ -87,11 +87,10 @@ def test_node_link_round_trip_and_networkx() -> None:
     assert encode(back) == encode(msg)  # exact round trip
     node = d["nodes"][1]
     assert set(node["belief"]) == {"shelf", "mug", "clock"} and node["label"] == "mug"
-    assert len(node["view_history"]["bearings_rad"]) == 2 and node["box"]["min"] == [float(v) for v in
-                                                                                      msg.nodes[1].box_min]
+    assert len(node["bearings_rad"]) == 2 and node["box_min"] == [float(v) for v in msg.nodes[1].box_min]
     G = nx.node_link_graph(d, directed=True, multigraph=False, edges="edges")
     assert G.number_of_nodes() == 3 and G.number_of_edges() == len(msg.edges)
-    assert G.edges[1, 0]["type"] == "on" and G.nodes[1]["entropy"] == pytest.approx(msg.nodes[1].entropy)
+    assert G.edges[1, 0]["relation"] == "on" and G.nodes[1]["entropy"] == pytest.approx(msg.nodes[1].entropy)
     # networkx's own dump of that graph loads back too
     again = node_link_to_scene_graph(nx.node_link_data(G, edges="edges"))
     assert decode(type(msg), encode(again)).nodes[2].label == msg.nodes[2].label
