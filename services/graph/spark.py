@@ -45,7 +45,6 @@ def to_spark_dsg(msg: SceneGraph) -> Any:
     dsg = _spark()
     link = scene_graph_to_node_link(msg)
     graph = dsg.DynamicSceneGraph()
-    graph.set_labelspace(dsg.Labelspace(dict(enumerate(msg.labels))), dsg.DsgLayers.OBJECTS)
     index = {c: i for i, c in enumerate(msg.labels)}
     for node, raw in zip(msg.nodes, link["nodes"], strict=True):
         attrs = dsg.ObjectNodeAttributes()
@@ -62,6 +61,8 @@ def to_spark_dsg(msg: SceneGraph) -> Any:
         graph.insert_edge(dsg.NodeSymbol(OBJECT_PREFIX, edge["source"]), dsg.NodeSymbol(OBJECT_PREFIX, edge["target"]),
                           info)
     graph.metadata.set({**link["graph"], "format": SPARK_FORMAT, "node_link_format": FORMAT})
+    # After the metadata (which holds the label spaces): by layer id, where get_labelspace(layer, 0) finds it.
+    graph.set_labelspace(dsg.Labelspace(dict(enumerate(msg.labels))), graph.layer_names[dsg.DsgLayers.OBJECTS].layer, 0)
     return graph
 
 
@@ -104,8 +105,10 @@ def differences(graph: SceneGraph, loaded: Any) -> list[str]:
             continue
         if (node.id.category, node.id.category_id) != (OBJECT_PREFIX, want.node_id):
             out.append(f"node {want.node_id}: symbol {node.id}")
-        if want.label in graph.labels and node.attributes.semantic_label != graph.labels.index(want.label):
-            out.append(f"node {want.node_id}: semantic_label {node.attributes.semantic_label}")
+        space = loaded.get_labelspace(loaded.layer_names[dsg.DsgLayers.OBJECTS].layer, 0)
+        if space.labels_to_names.get(node.attributes.semantic_label) != want.label:
+            out.append(f"node {want.node_id}: semantic_label {node.attributes.semantic_label} is not "
+                       f"{want.label!r} in the label space")
         back = node_from_spark(node, graph.labels)
         for name in GraphNode.__dataclass_fields__:
             a, b = getattr(want, name), getattr(back, name)
