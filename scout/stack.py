@@ -24,7 +24,7 @@ from common import keys as K
 from common.bus import BusConfig, Node, free_port
 from common.config import load_config
 from common.log import kv
-from common.messages import MissionCommand, MissionStatus, SceneGraph
+from common.messages import CommandReply, MissionCommand, MissionStatus, SceneGraph
 from scout import runstate
 from scout.launcher import ServiceSpec, Supervisor
 
@@ -210,6 +210,7 @@ class MissionRecord:
     mission_id: str
     statuses: list[MissionStatus] = field(default_factory=list)
     graphs: list[SceneGraph | None] = field(default_factory=list)  # graphs[i]: latest graph/update at statuses[i]
+    rejected: CommandReply | None = None  # the planner's reply when it refused the start command
 
     @property
     def finished(self) -> bool:
@@ -239,8 +240,14 @@ def run_mission(
     def keep_graph(msg: SceneGraph) -> None:
         latest_graph[:] = [msg]
 
+    def keep_reply(msg: CommandReply) -> None:
+        if msg.mission_id == record.mission_id and not msg.accepted:
+            refusals.put(msg)
+
+    refusals: queue.Queue[CommandReply] = queue.Queue()
     node.subscribe(K.GRAPH_UPDATE, keep_graph)
     node.subscribe(K.MISSION_STATUS, keep)
+    node.subscribe(K.MISSION_COMMAND_REPLY, keep_reply)
     pub = node.publisher(K.MISSION_COMMAND)
     # The planner may have just come up: send the command once its subscription is routed to us, so it is not
     # lost, and only once, so that a mission is never started twice.
@@ -256,6 +263,11 @@ def run_mission(
     last_activity = time.monotonic()
     while not node.stopping.is_set() and not record.finished:
         stack.poll()
+        if not refusals.empty():
+            record.rejected = refusals.get()
+            r = record.rejected
+            stack.on_event(f"the planner refused the start command: {r.code} ({r.field or '-'}): {r.reason}")
+            break
         try:
             msg = inbox.get(timeout=0.2)
         except queue.Empty:
@@ -268,6 +280,6 @@ def run_mission(
         record.graphs.append(latest_graph[0] if latest_graph else None)
         if on_status is not None:
             on_status(msg)
-    if not record.finished:
+    if not record.finished and record.rejected is None:
         pub.put(MissionCommand(command="stop", mission_id=record.mission_id))
     return record
