@@ -148,3 +148,12 @@ def test_the_reference_client_exchanges_every_message_type(up: Up, tmp_path: Pat
     # Every message type a service sends or answers with crossed the client's session (it sent the requests).
     sent_by_client = {m.GraphQuery.TYPE, m.MissionCommand.TYPE}
     assert set(out["types_seen"]) | sent_by_client == {c.TYPE for c in m.ALL_MESSAGES}, out["types_seen"]
+
+
+def test_bus_status_lists_every_service_every_time(up: Up) -> None:
+    for _ in range(3):
+        proc = subprocess.run([sys.executable, "-m", "scout", "bus", "--connect", up.endpoint, "--namespace",
+                               up.namespace, "status"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        report = json.loads(proc.stdout)
+        assert report["missing"] == [] and {"sim", "perception", "graph", "planner"} <= set(report["alive"])
