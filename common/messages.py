@@ -700,15 +700,13 @@ class GraphQuery(Message):
 
     TYPE: ClassVar[str] = "graph.query"
     text: str
-    top_k: int = 5
+    top_k: int = bounded(1, 1000, default=5)
     # Optional text embedding of ``text`` from the perception service's text encoder (same space as the vocabulary).
     embedding: np.ndarray | None = array_field("float32", (None,), optional=True)
 
     def _check(self) -> None:
         if not self.text.strip():
             raise DecodeError("text: the query text is empty")
-        if not 1 <= self.top_k <= 1000:
-            raise DecodeError(f"top_k: must be in [1, 1000], got {self.top_k}")
 
 
 @dataclass(frozen=True, kw_only=True)

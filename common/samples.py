@@ -96,7 +96,8 @@ def sample_requests() -> dict[str, m.Message]:
 def sample_errors() -> dict[str, m.Message]:
     """Error replies: what a queryable answers a bad request with, per key."""
     return {K.GRAPH_QUERY: m.ErrorReply(key=K.GRAPH_QUERY, code="invalid_field", field="top_k",
-                                        reason="top_k: must be in [1, 1000], got 0", service="graph", stamp_s=13.2)}
+                                        reason="top_k: 0 is outside the allowed range [1, 1000]", service="graph",
+                                        stamp_s=13.2)}
 
 
 def main() -> None:

@@ -123,6 +123,17 @@ def _object_schema(cls: type, defs: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _start_rule(cls: type[m.Message]) -> dict[str, Any]:
+    """``MissionCommand._check_wire`` as JSON Schema: a ``start`` carries every field and no other."""
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    return {"if": {"properties": {"command": {"const": "start"}}, "required": ["command"]},
+            "then": {"required": names, "propertyNames": {"enum": ["schema", "type", *names]}}}
+
+
+#: Rules beyond the fields, per message (what the decoder's ``_check_wire`` enforces).
+EXTRA_RULES = {m.MissionCommand: _start_rule}
+
+
 def json_schema(cls: type[m.Message]) -> dict[str, Any]:
     """The JSON Schema of one top-level message, envelope included."""
     defs: dict[str, Any] = {}
@@ -132,6 +143,8 @@ def json_schema(cls: type[m.Message]) -> dict[str, Any]:
     out: dict[str, Any] = {"$schema": SCHEMA_DIALECT, "$id": f"{SCHEMA_ID_PREFIX}{cls.TYPE}.json",
                            "title": cls.__name__, **body, "properties": props,
                            "required": ["schema", "type", *body["required"]]}
+    if cls in EXTRA_RULES:
+        out.update(EXTRA_RULES[cls](cls))
     if defs:
         out["$defs"] = dict(sorted(defs.items()))
     return out

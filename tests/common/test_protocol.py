@@ -102,5 +102,12 @@ def test_schemas_reject_what_the_decoder_rejects() -> None:
                                                      max_observations=3, seed=1)))
     validator.validate(good)
     for bad in ({**good, "schema": 1}, {**good, "type": "planner.goal"}, {**good, "max_observations": 0},
-                {**good, "seed": -1}, {k: v for k, v in good.items() if k != "mission_id"}):
+                {**good, "seed": -1}, {k: v for k, v in good.items() if k != "mission_id"},
+                {k: v for k, v in good.items() if k != "seed"}, {**good, "junk": 1}):
         assert not validator.is_valid(bad), bad
+        with pytest.raises(m.DecodeError):
+            m.decode(m.MissionCommand, msgpack.packb(bad))
+    stop = msgpack.unpackb(m.encode(m.MissionCommand(command="stop", mission_id="a")))
+    validator.validate({k: stop[k] for k in ("schema", "type", "command", "mission_id")})  # a stop may be short
+    query = jsonschema.Draft202012Validator(json_schema(m.GraphQuery))
+    assert not query.is_valid({**msgpack.unpackb(m.encode(m.GraphQuery(text="mug"))), "top_k": 0})
