@@ -47,7 +47,7 @@ def up(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Up]:
                                 env={"OPENBLAS_NUM_THREADS": "1", **os.environ, "PYTHONUNBUFFERED": "1"})
     stack = Up(proc, out, namespace, "")
     try:
-        assert wait_until(lambda: "services alive" in stack.output() or proc.poll() is not None, timeout_s=120.0)
+        assert wait_until(lambda: "services alive" in stack.output() or proc.poll() is not None, timeout_s=90.0)
         assert "services alive" in stack.output(), stack.output()[-3000:]
         stack.endpoint = (out / "endpoint.txt").read_text().strip()
         yield stack
@@ -127,8 +127,9 @@ def test_the_reference_client_imports_only_zenoh_and_msgpack() -> None:
 
 def test_the_reference_client_exchanges_every_message_type(up: Up, tmp_path: Path) -> None:
     cmd = [sys.executable, str(CLIENT), "--connect", up.endpoint, "--namespace", up.namespace,
-           "--schemas", str(REPO_ROOT / "common" / "schemas"), "--max-observations", "2"]
-    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=240,
+           "--schemas", str(REPO_ROOT / "common" / "schemas"), "--max-observations", "2", "--mission-timeout", "60"]
+    # Within the suite's 120 s per test, the fixture's start-up included.
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=100,
                           env={**os.environ, "PYTHONPATH": ""})  # nothing of this repository importable
     assert proc.stdout, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
