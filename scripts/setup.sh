@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Set up SCOUT on a fresh machine: Debian run-time libraries, a virtual environment, the package and its extras.
-# Usage: scripts/setup.sh [VENV_DIR] [EXTRAS]   (defaults: .venv, all,dev)
+# Usage: scripts/setup.sh [VENV_DIR] [EXTRAS]   (defaults: .venv, all,bridge,dev)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=${1:-.venv}
-extras=${2:-all,dev}
+extras=${2:-all,bridge,dev}
 python=${PYTHON:-python3}
 
 missing=()
