@@ -4,6 +4,7 @@ graph out as a MarkerArray and as JSON. It stands where the simulator stands in 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -228,13 +229,19 @@ def convert_type(role: str) -> str:
     return ROLE_TYPES[role]
 
 
+#: Zenoh timestamps on every sample: the advanced publishers behind TRANSIENT_LOCAL topics need them (rmw_zenoh's
+#: default session configuration enables them too).
+TIMESTAMPING = {"timestamping/enabled": {"router": True, "peer": True, "client": True}}
+
+
 def run(cfg: BridgeConfig) -> None:
     """Serve the bridge until SIGTERM/SIGINT."""
-    with Node("bridge", cfg.bus) as node:
+    bus = dataclasses.replace(cfg.bus, extra={**TIMESTAMPING, **cfg.bus.extra})
+    with Node("bridge", bus) as node:
         ros_session: zenoh.Session | None = None
         if cfg.ros.connect:  # the robot's rmw_zenohd: a second session, no SCOUT namespace on its keys
-            ros_session = open_session(BusConfig(mode="peer", connect=cfg.ros.connect, robot=cfg.bus.robot),
-                                       stop=node.stopping)
+            ros_session = open_session(BusConfig(mode="peer", connect=cfg.ros.connect, robot=cfg.bus.robot,
+                                                 extra=dict(TIMESTAMPING)), stop=node.stopping)
         r = cfg.ros
         ros = RosEndpoint(ros_session or node.session, domain_id=r.domain_id, namespace=r.namespace,
                           node_name=r.node_name, on_reject=lambda *a: bridge.refuse(*a))

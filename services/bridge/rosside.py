@@ -16,6 +16,7 @@ from collections.abc import Callable
 from typing import Any
 
 import zenoh
+import zenoh.ext as zenoh_ext
 
 from common.log import kv
 from services.bridge import convert, rmw
@@ -30,10 +31,8 @@ class RosPublisher:
         self.key, self.gid = key, gid
         self._seq = itertools.count(1)
         if transient_local:  # late joiners (RViz, a restarted Nav2) get the last sample, as with rmw_zenoh's cache
-            import zenoh.ext
-
-            self._pub: Any = zenoh.ext.declare_advanced_publisher(
-                session, key, cache=zenoh.ext.CacheConfig(1), publisher_detection=True)
+            self._pub: Any = zenoh_ext.declare_advanced_publisher(
+                session, key, cache=zenoh_ext.CacheConfig(1), publisher_detection=True)
         else:
             self._pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
         self.sent = 0
@@ -101,10 +100,8 @@ class RosEndpoint:
 
         key = rmw.topic_key(self.domain_id, fq_name, ros_type, "*")
         if transient_local:  # a map_server publishes /map once, TRANSIENT_LOCAL: ask the publishers' caches
-            import zenoh.ext
-
-            sub = zenoh.ext.declare_advanced_subscriber(
-                self.session, key, on_sample, history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
+            sub = zenoh_ext.declare_advanced_subscriber(
+                self.session, key, on_sample, history=zenoh_ext.HistoryConfig(detect_late_publishers=True))
         else:
             sub = self.session.declare_subscriber(key, on_sample)
         self._entities.append(sub)
