@@ -5,6 +5,7 @@
     scout bus echo [KEY ...] | scout bus get KEY | scout bus status
     scout sim snapshot --scenario challenging --out DIR
     scout scenes generate --suite test --out scenes/   # or --family table_room --seed 3; scout scenes validate F
+    scout bag BAG --ros-config robot.yaml --vocabulary chair,table,cup   # perception + graph over a rosbag2 file
 """
 
 from __future__ import annotations
@@ -691,6 +692,10 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--settle", type=float, default=5.0,
                             help="wait up to S seconds for a subscriber of the replayed keys before sending")
 
+    from scout.bag import add_arguments as bag_arguments
+
+    bag_arguments(sub.add_parser("bag", help="perception and the scene graph over a rosbag2 recording (MCAP, SQLite)",
+                                 allow_abbrev=False))
     sub.add_parser("sim", help="simulator tools: scout sim snapshot --scenario NAME --out DIR", add_help=False)
     sub.add_parser("scenes", help="scout scenes generate --suite test --out DIR | scout scenes validate PATH ...",
                    add_help=False)
@@ -706,10 +711,12 @@ def main(argv: list[str] | None = None) -> int:
 
         return scenes.main(argv[1:])
     args = build_parser().parse_args(argv)
-    if args.cmd in ("run", "up", "eval"):
+    if args.cmd in ("run", "up", "eval", "bag"):
         setup_logging("scout", level="WARNING")
+    from scout.bag import cmd_bag
+
     commands = {"run": cmd_run, "up": cmd_up, "eval": cmd_eval, "bus": cmd_bus, "record": cmd_record,
-                "replay": cmd_replay}
+                "replay": cmd_replay, "bag": cmd_bag}
     try:
         return commands[args.cmd](args)
     except (ConfigError, ValueError, FileNotFoundError) as exc:
