@@ -222,7 +222,8 @@ def occupancy_grid_to_map(msg: Any) -> OccupancyMap:
         raise RosInputError("bad_map", f"map origin is rotated by {yaw:.4f} rad; only axis-aligned maps are supported")
     grid = data.reshape(h, w).copy()
     grid[(grid < -1) | (grid > 100)] = -1
-    return OccupancyMap(resolution_m=float(info.resolution), origin_x_m=x, origin_y_m=y, grid=grid,
+    # resolution is a float32 on the wire: its shortest decimal (0.05, not 0.05000000074505806)
+    return OccupancyMap(resolution_m=float(str(np.float32(info.resolution))), origin_x_m=x, origin_y_m=y, grid=grid,
                         stamp_s=stamp_s(msg.header))
 
 

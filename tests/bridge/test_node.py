@@ -91,7 +91,7 @@ def test_ros_robot_frames_reach_the_graph_goals_reach_nav2_markers_reach_rviz(
     try:
         procs.append(start_service("services.bridge", env={
             **env, "SCOUT_ROS__NAMESPACE": NS, "SCOUT_ROS__SEGMENTATION_TOPIC": "camera/segmentation",
-            "SCOUT_GOAL_TIMEOUT_S": "30"}))
+            "SCOUT_GOAL_TIMEOUT_S": "5"}))
         procs.append(start_service("services.perception", env={
             **env, "SCOUT_BACKEND": "simulated", "SCOUT_VOCABULARY": ",".join(vocabulary)}))
         procs.append(start_service("services.graph", env={**env, "SCOUT_FRAME_WAIT_S": "2"}))
@@ -203,6 +203,30 @@ def test_ros_robot_frames_reach_the_graph_goals_reach_nav2_markers_reach_rviz(
             robot.send("tf", R.tf_message(R.transform(stamp[0] + dt, "map", "base_link", T_world_base)))  # the clock
             assert wait_until(lambda reason=reason: refused(reason), timeout_s=10), (
                 str(sorted(counters().items())), procs[0].log_text()[-3000:])
+        # The prior map and the robot description the planner asks for.
+        grid = R.T["nav_msgs/msg/OccupancyGrid"](
+            header=R.header(stamp[0], "map"), info=R.T["nav_msgs/msg/MapMetaData"](
+                map_load_time=R.T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), resolution=0.05, width=4,
+                height=2, origin=R.T["geometry_msgs/msg/Pose"](
+                    position=R.T["geometry_msgs/msg/Point"](x=-2.0, y=-1.0, z=0.0),
+                    orientation=R.T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))),
+            data=np.array([0, 0, 100, -1, 0, 100, 100, 0], np.int8))
+        robot.put(R.key(0, f"{NS}/map", "nav_msgs/msg/OccupancyGrid"), R.cdr(grid))
+        assert wait_until(lambda: counters().get("ros.map", 0) >= 1, timeout_s=10)
+        occ = client.get(K.OCCUPANCY, timeout_s=5)
+        assert occ is not None and occ.grid.tolist() == [[0, 0, 100, -1], [0, 100, 100, 0]]
+        assert (occ.origin_x_m, occ.origin_y_m, occ.resolution_m) == (-2.0, -1.0, 0.05)
+        desc = client.get(K.ROBOT, timeout_s=5)
+        assert desc is not None and desc.intrinsics == frame.intrinsics
+        assert math.isclose(desc.camera_height_m, float(frame.T_world_cam[2, 3]), abs_tol=1e-9)
+
+        # A goal the robot never reaches: answered reached=false after the timeout (5 s here).
+        goal_pub.put(Goal(goal_id=2, x_m=x + 3.0, y_m=y, yaw_rad=yaw, kind="manual"))
+        assert wait_until(lambda: any(r.goal_id == 2 for r in results), timeout_s=15), procs[0].log_text()[-2000:]
+        miss = next(r for r in results if r.goal_id == 2)
+        assert not miss.reached and miss.frame_id == -1 and "not reached within 5 s" in miss.reason
+        assert math.isclose(miss.base_pose.x_m, x) and math.isclose(miss.base_pose.y_m, y)
+
         log = procs[0].log_text()
         assert "ROS input rejected" in log and "yuv422" in log and "nowhere_frame" in log
         assert all(p.alive() for p in procs)
