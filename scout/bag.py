@@ -34,7 +34,7 @@ FRAME_TIMEOUT_S = 60.0
 
 def add_arguments(sp: argparse.ArgumentParser) -> None:
     """``scout bag``'s options."""
-    sp.add_argument("bag", help="rosbag2 folder (metadata.yaml with .mcap or .db3 files) or a single .mcap/.db3 file")
+    sp.add_argument("bag", help="rosbag2 folder (metadata.yaml with its .mcap or .db3 files)")
     sp.add_argument("--ros-config", default="", metavar="PATH",
                     help="YAML/JSON with the bridge's fields (ros: topics, frames; sync_tolerance_s ...)")
     sp.add_argument("--scenario", default="", help="the scene the bag shows (ground truth, simulated backend)")
