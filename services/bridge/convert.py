@@ -85,8 +85,8 @@ def _pixels(msg: Any, channels: int, dtype: np.dtype[Any], what: str) -> np.ndar
     if len(msg.data) != step * h:
         raise RosInputError("size_mismatch", f"{what}: {len(msg.data)} data bytes, header says {h} rows x {step}")
     rows = np.frombuffer(memoryview(msg.data), dtype=np.uint8).reshape(h, step)[:, : w * item]
-    order = ">" if msg.is_bigendian and dtype.itemsize > 1 else "<"
-    return np.ascontiguousarray(rows).view(dtype.newbyteorder(order)).reshape(h, w, channels)
+    wire = dtype.newbyteorder(">") if msg.is_bigendian and dtype.itemsize > 1 else dtype.newbyteorder("<")
+    return np.ascontiguousarray(rows).view(wire).reshape(h, w, channels)
 
 
 def image_to_rgb(msg: Any) -> np.ndarray:

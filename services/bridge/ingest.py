@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Any
 
 from common.messages import BasePose, DecodeError, Frame, Goal, validate
 from services.bridge import convert, rmw
@@ -43,8 +44,8 @@ class RosIngest:
             return [], [exc]
         return self.sync.poll()
 
-    def _add(self, role: str, msg: object) -> None:
-        header = getattr(msg, "header", None)
+    def _add(self, role: str, msg: Any) -> None:
+        header: Any = getattr(msg, "header", None)
         if role == "colour":
             self.sync.add_colour(convert.stamp_s(header), convert.image_to_rgb(msg), header.frame_id)
         elif role == "depth":
@@ -57,7 +58,7 @@ class RosIngest:
             self.sync.tf.add_message(msg, static=role == "tf_static")
             self.sync.tick(self.sync.tf.newest_stamp())
         elif role == "pose":
-            self.sync.add_pose(convert.stamp_s(header), convert.pose_to_matrix(msg.pose))  # type: ignore[attr-defined]
+            self.sync.add_pose(convert.stamp_s(header), convert.pose_to_matrix(msg.pose))
         else:
             raise ValueError(f"unknown role {role!r}")
 

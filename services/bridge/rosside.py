@@ -100,7 +100,7 @@ class RosEndpoint:
 
         key = rmw.topic_key(self.domain_id, fq_name, ros_type, "*")
         if transient_local:  # a map_server publishes /map once, TRANSIENT_LOCAL: ask the publishers' caches
-            sub = zenoh_ext.declare_advanced_subscriber(
+            sub: Any = zenoh_ext.declare_advanced_subscriber(
                 self.session, key, on_sample, history=zenoh_ext.HistoryConfig(detect_late_publishers=True))
         else:
             sub = self.session.declare_subscriber(key, on_sample)

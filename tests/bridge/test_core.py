@@ -174,3 +174,19 @@ def test_map_goal_and_config() -> None:
     assert cfg.ros.topic(cfg.ros.goal_topic) == "/robot1/goal_pose" and cfg.ros.topic(cfg.ros.tf_topic) == "/tf"
     with pytest.raises(ValueError):
         RosConfig(pose_source="pose")
+
+
+def test_camera_pose_from_pose_stamped() -> None:
+    ingest = RosIngest(SyncParams(pose_source="pose"))
+    rgb = np.zeros((4, 6, 3), np.uint8)
+    T_cam = R.base_matrix(2.0, 1.0, 0.3)
+    x, y, z, w = R.quat(T_cam[:3, :3])
+    pose = R.T["geometry_msgs/msg/PoseStamped"](header=R.header(1.0, "map"), pose=R.T["geometry_msgs/msg/Pose"](
+        position=R.T["geometry_msgs/msg/Point"](x=2.0, y=1.0, z=0.0),
+        orientation=R.T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w)))
+    _feed(ingest, "camera_info", R.camera_info(1.0, "cam", width=6, height=4, fx=5, fy=5, cx=2.5, cy=1.5))
+    _feed(ingest, "pose", pose)
+    _feed(ingest, "colour", R.image(1.01, "cam", rgb, "rgb8"))
+    done, _ = _feed(ingest, "depth", R.image(1.01, "cam", np.ones((4, 6), np.float32), "32FC1"))
+    assert len(done) == 1 and np.allclose(done[0].T_world_cam, T_cam, atol=1e-9)
+    assert convert.matrix_to_quat(T_cam[:3, :3]) == pytest.approx((x, y, z, w))
