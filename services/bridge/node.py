@@ -49,6 +49,7 @@ class Bridge:
 
     def __init__(self, cfg: BridgeConfig, node: Node, ros: RosEndpoint) -> None:
         self.cfg, self.node, self.ros = cfg, node, ros
+        ros.on_reject = self.refuse  # before any subscription exists: its callbacks may run at once
         self.ingest = RosIngest(cfg.sync_params())
         self.inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=INBOX)
         self.logged: Counter[str] = Counter()
@@ -244,7 +245,7 @@ def run(cfg: BridgeConfig) -> None:
                                                  extra=dict(TIMESTAMPING)), stop=node.stopping)
         r = cfg.ros
         ros = RosEndpoint(ros_session or node.session, domain_id=r.domain_id, namespace=r.namespace,
-                          node_name=r.node_name, on_reject=lambda *a: bridge.refuse(*a))
+                          node_name=r.node_name)
         try:
             bridge = Bridge(cfg, node, ros)
             log.info("bridge ready", extra=kv(domain_id=r.domain_id, namespace=r.namespace or "/",

@@ -51,11 +51,11 @@ class RosEndpoint:
     """A ROS node on a Zenoh session: its token, its publishers and subscriptions (with theirs)."""
 
     def __init__(self, session: zenoh.Session, *, domain_id: int, namespace: str, node_name: str,
-                 on_reject: Callable[[str, str, str], None]) -> None:
+                 on_reject: Callable[[str, str, str], None] | None = None) -> None:
         self.session, self.domain_id = session, domain_id
         self.namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
         self.node_name = node_name
-        self.on_reject = on_reject
+        self.on_reject = on_reject or self._log_reject
         self.session_id = str(session.info.zid())
         self.node_id = 0
         self._entity_ids = itertools.count(1)
@@ -64,6 +64,10 @@ class RosEndpoint:
                                node_name=node_name)
         self._entities.append(session.liveliness().declare_token(token))
         self.tokens = [token]
+
+    @staticmethod
+    def _log_reject(topic: str, reason: str, detail: str) -> None:
+        log.warning("ROS input rejected", extra=kv(topic=topic, reason=reason, detail=detail))
 
     def _token(self, kind: str, fq_name: str, ros_type: str, qos: rmw.Qos) -> str:
         token = rmw.entity_token(self.domain_id, self.session_id, self.node_id, next(self._entity_ids), kind,
