@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from common.config import load_config
 from common.messages import BasePose, Goal
+from common.testing import REPO_ROOT
 from services.bridge import convert, rmw
 from services.bridge.config import BridgeConfig, RosConfig
 from services.bridge.convert import RosInputError
@@ -190,3 +194,13 @@ def test_camera_pose_from_pose_stamped() -> None:
     done, _ = _feed(ingest, "depth", R.image(1.01, "cam", np.ones((4, 6), np.float32), "32FC1"))
     assert len(done) == 1 and np.allclose(done[0].T_world_cam, T_cam, atol=1e-9)
     assert convert.matrix_to_quat(T_cam[:3, :3]) == pytest.approx((x, y, z, w))
+
+
+def test_the_documented_robot_configuration_loads(tmp_path: Path) -> None:
+    text = (REPO_ROOT / "docs" / "ros2.md").read_text()
+    block = re.search(r"```yaml\n(.*?)```", text, re.S)
+    assert block is not None
+    (tmp_path / "robot.yaml").write_text(block.group(1))
+    cfg = load_config(BridgeConfig, path=tmp_path / "robot.yaml", env={})
+    assert cfg.ros.topic(cfg.ros.colour_topic) == "/robot1/camera/camera/color/image_raw"
+    assert cfg.ros.topic(cfg.ros.tf_topic) == "/robot1/tf" and cfg.ros.connect == ["tcp/localhost:7447"]
