@@ -16,7 +16,7 @@ import zenoh
 from common import keys as K
 from common.bus import Node, open_session
 from common.messages import Frame, Goal, GoalResult, GroundTruth, SceneGraph
-from common.testing import LoopbackBus, ServiceProcess, start_service, wait_until
+from common.testing import LoopbackBus, RouterSession, ServiceProcess, start_service, wait_until
 from tests.bridge import rosside as R
 
 NS = "/robot1"
@@ -86,11 +86,16 @@ def test_ros_robot_frames_reach_the_graph_goals_reach_nav2_markers_reach_rviz(
     client.subscribe(K.GRAPH_UPDATE, graphs.append)
     env = bus.env()
     procs: list[ServiceProcess] = []
-    ros_session = open_session(bus.peer_config())
+    # The robot's side: a router of its own with no Zenoh namespace (rmw_zenohd's stand-in), which the bridge
+    # reaches through its second session (SCOUT_ROS__CONNECT); SCOUT's bus keeps its test namespace.
+    ros_bus = LoopbackBus(namespace="")
+    ros_router = RouterSession(ros_bus).__enter__()
+    ros_session = open_session(ros_bus.peer_config())
     robot = RosRobot(ros_session)
     try:
         procs.append(start_service("services.bridge", env={
-            **env, "SCOUT_ROS__NAMESPACE": NS, "SCOUT_ROS__SEGMENTATION_TOPIC": "camera/segmentation",
+            **env, "SCOUT_ROS__CONNECT": ros_bus.endpoint, "SCOUT_ROS__NAMESPACE": NS,
+            "SCOUT_ROS__SEGMENTATION_TOPIC": "camera/segmentation",
             "SCOUT_GOAL_TIMEOUT_S": "5"}))
         procs.append(start_service("services.perception", env={
             **env, "SCOUT_BACKEND": "simulated", "SCOUT_VOCABULARY": ",".join(vocabulary)}))
@@ -103,13 +108,21 @@ def test_ros_robot_frames_reach_the_graph_goals_reach_nav2_markers_reach_rviz(
         assert procs[0].wait_for_log("bridge ready", timeout_s=20), procs[0].log_text()
 
         # rmw_zenoh liveliness tokens: what `ros2 node list` / `ros2 topic list` read.
-        tokens = [str(r.ok.key_expr) for r in ros_session.liveliness().get("@ros2_lv/0/**", timeout=2.0)
-                  if r.ok is not None]
-        assert any(t.endswith("/NN/%/%robot1/scout_bridge") for t in tokens), tokens
-        assert any("/MP/%/%robot1/scout_bridge/%robot1%goal_pose/geometry_msgs::msg::dds_::PoseStamped_/RIHS01_" in t
-                   for t in tokens), tokens
-        assert any("/MS/%/%robot1/scout_bridge/%robot1%camera%color%image_raw/sensor_msgs::msg::dds_::Image_/"
-                   + R.HASHES["sensor_msgs/msg/Image"] in t for t in tokens), tokens
+        expected = ["/NN/%/%robot1/scout_bridge",
+                    "/MP/%/%robot1/scout_bridge/%robot1%goal_pose/geometry_msgs::msg::dds_::PoseStamped_/RIHS01_",
+                    "/MS/%/%robot1/scout_bridge/%robot1%camera%color%image_raw/sensor_msgs::msg::dds_::Image_/"
+                    + R.HASHES["sensor_msgs/msg/Image"] + "/::,10:,:,:,,",
+                    "/MP/%/%robot1/scout_bridge/%robot1%scout%scene_graph%markers/"
+                    "visualization_msgs::msg::dds_::MarkerArray_/"]
+        tokens: list[str] = []
+
+        def all_tokens() -> bool:
+            tokens[:] = [str(r.ok.key_expr) for r in ros_session.liveliness().get("@ros2_lv/0/**", timeout=1.0)
+                         if r.ok is not None]
+            return all(any(e in t for t in tokens) for e in expected)
+
+        assert wait_until(all_tokens, timeout_s=15), tokens
+        assert len({t.split("/")[2] for t in tokens}) == 1  # one session id: the bridge's ROS session
 
         # A planner goal becomes a PoseStamped on goal_pose.
         goal_pub = client.publisher(K.GOAL)
@@ -234,5 +247,6 @@ def test_ros_robot_frames_reach_the_graph_goals_reach_nav2_markers_reach_rviz(
         for sub in robot.subs:
             sub.undeclare()
         ros_session.close()
+        ros_router.__exit__()
         for p in reversed(procs):
             p.stop()
