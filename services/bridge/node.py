@@ -230,8 +230,7 @@ def convert_type(role: str) -> str:
     return ROLE_TYPES[role]
 
 
-#: Zenoh timestamps on every sample: the advanced publishers behind TRANSIENT_LOCAL topics need them (rmw_zenoh's
-#: default session configuration enables them too).
+#: Zenoh timestamps on every sample: the advanced publishers behind TRANSIENT_LOCAL topics refuse to start without.
 TIMESTAMPING = {"timestamping/enabled": {"router": True, "peer": True, "client": True}}
 
 
