@@ -124,6 +124,29 @@ def test_ros_robot_frames_reach_the_graph_goals_reach_nav2_markers_reach_rviz(
         assert wait_until(all_tokens, timeout_s=15), tokens
         assert len({t.split("/")[2] for t in tokens}) == 1  # one session id: the bridge's ROS session
 
+        # Samples on different topics may arrive in any order: each check waits until the bridge has them
+        # before the clock (message time) is moved on.
+        def counters() -> dict[str, int]:
+            stats = client.get_stats("bridge")
+            return stats.counters if stats is not None else {}
+
+        def refused(*reasons: str) -> bool:
+            got = counters()
+            return all(got.get(f"ros.rejected.{r}", 0) >= 1 for r in reasons)
+
+        def sent_all(base: dict[str, int], roles: tuple[str, ...]) -> bool:
+            got = counters()
+            return all(got.get(f"ros.rx.{r}", 0) > base.get(f"ros.rx.{r}", 0) for r in roles)
+
+        # Images before any camera info: refused once the clock has moved past the wait.
+        early = R.frame_messages(frame, stamp_s=50.0, T_world_base=R.base_matrix(x, y, yaw), camera_frame=CAMERA)
+        base = counters()
+        for role in ("tf_static", "tf", "segmentation", "depth", "colour"):
+            robot.send(role, early[role])
+        assert wait_until(lambda: sent_all(base, ("segmentation", "depth", "colour")), timeout_s=10)
+        robot.send("tf", R.tf_message(R.transform(51.0, "map", "base_link", R.base_matrix(x, y, yaw))))
+        assert wait_until(lambda: refused("missing_camera_info"), timeout_s=10), str(sorted(counters().items()))
+
         # A planner goal becomes a PoseStamped on goal_pose.
         goal_pub = client.publisher(K.GOAL)
         assert wait_until(lambda: goal_pub.has_subscribers, timeout_s=10)
@@ -178,20 +201,7 @@ def test_ros_robot_frames_reach_the_graph_goals_reach_nav2_markers_reach_rviz(
         text = R.TS.deserialize_cdr(robot.last("json"), "std_msgs/msg/String").data
         assert '"nodes"' in text and text.count('"label"') >= len(state.nodes)
 
-        # Bad ROS input: refused with a counted reason, the bridge keeps going. Samples on different topics may
-        # arrive in any order: each step waits until the bridge has them before the clock is moved on.
-        def counters() -> dict[str, int]:
-            stats = client.get_stats("bridge")
-            return stats.counters if stats is not None else {}
-
-        def refused(*reasons: str) -> bool:
-            got = counters()
-            return all(got.get(f"ros.rejected.{r}", 0) >= 1 for r in reasons)
-
-        def sent_all(base: dict[str, int], roles: tuple[str, ...]) -> bool:
-            got = counters()
-            return all(got.get(f"ros.rx.{r}", 0) > base.get(f"ros.rx.{r}", 0) for r in roles)
-
+        # Bad ROS input: refused with a counted reason, the bridge keeps going.
         msgs = R.frame_messages(frame, stamp_s=stamp[0], T_world_base=T_world_base, camera_frame=CAMERA)
         bad = msgs["colour"]
         bad.encoding = "yuv422"
