@@ -63,38 +63,73 @@ class BagRead:
     unused_topics: list[str] = field(default_factory=list)
 
 
-def iter_bag_frames(path: Path, cfg: Any, *, read: BagRead | None = None, min_interval_s: float = 0.0,
-                    max_frames: int = 0, on_reject: Callable[[str, str], None] | None = None) -> Iterator[Frame]:
-    """Frames of a rosbag2 recording, in bag order, through the bridge's decode/sync core (``cfg``: a
-    ``BridgeConfig``). Raises ValueError when a configured topic has another type than the bridge reads."""
-    from rosbags.rosbag2 import Reader
-
-    from services.bridge.ingest import ROLE_TYPES, RosIngest
-
-    read = read if read is not None else BagRead()
+def _roles(cfg: Any) -> tuple[dict[str, str], dict[str, str]]:
+    """(topic name by role as configured, role by fully qualified topic) of a ``BridgeConfig``."""
     r = cfg.ros
     names = {"colour": r.colour_topic, "depth": r.depth_topic, "camera_info": r.camera_info_topic,
              "tf": r.tf_topic, "tf_static": r.tf_static_topic,
              "pose": r.pose_topic if r.pose_source == "pose" else "", "segmentation": r.segmentation_topic}
-    roles = {r.topic(name): role for role, name in names.items() if name}
+    return names, {r.topic(name): role for role, name in names.items() if name}
+
+
+def _open(path: Path):  # type: ignore[no-untyped-def]
+    from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2.errors import ReaderError
+
+    try:
+        reader = Reader(path)
+        reader.open()
+    except ReaderError as exc:
+        raise ValueError(f"{path}: not a readable rosbag2 recording: {exc}") from exc
+    return reader
+
+
+def bag_connections(reader: Any, path: Path, cfg: Any, read: BagRead) -> list[Any]:
+    """The bag's connections the bridge configuration uses; ValueError when a configured topic has another type
+    than the bridge reads, or the colour, depth or camera info topic is missing."""
+    from services.bridge.ingest import ROLE_TYPES
+
+    names, roles = _roles(cfg)
+    conns = []
+    for c in reader.connections:
+        role = roles.get(c.topic)
+        if role is None:
+            read.unused_topics.append(c.topic)
+        elif c.msgtype != ROLE_TYPES[role]:
+            raise ValueError(f"{path}: topic {c.topic} has type {c.msgtype}, the bridge reads {role} as "
+                             f"{ROLE_TYPES[role]}")
+        else:
+            conns.append(c)
+    for needed in ("colour", "depth", "camera_info"):
+        fq = cfg.ros.topic(names[needed])
+        if fq not in {c.topic for c in conns}:
+            raise ValueError(f"{path}: no {needed} topic {fq} in the bag (topics: {sorted(read.unused_topics)}); "
+                             "set it with --ros-config or SCOUT_ROS__*")
+    return conns
+
+
+def check_bag(path: Path, cfg: Any) -> None:
+    """Open the bag and check its topics against the configuration (before any service starts)."""
+    reader = _open(path)
+    try:
+        bag_connections(reader, path, cfg, BagRead())
+    finally:
+        reader.close()
+
+
+def iter_bag_frames(path: Path, cfg: Any, *, read: BagRead | None = None, min_interval_s: float = 0.0,
+                    max_frames: int = 0, on_reject: Callable[[str, str], None] | None = None) -> Iterator[Frame]:
+    """Frames of a rosbag2 recording, in bag order, through the bridge's decode/sync core (``cfg``: a
+    ``BridgeConfig``). Raises ValueError on a bag the configuration cannot read (``bag_connections``)."""
+    from services.bridge.ingest import RosIngest
+
+    read = read if read is not None else BagRead()
+    _names, roles = _roles(cfg)
     ingest = RosIngest(cfg.sync_params())
     last_s = -float("inf")
-    with Reader(path) as reader:
-        conns = []
-        for c in reader.connections:
-            role = roles.get(c.topic)
-            if role is None:
-                read.unused_topics.append(c.topic)
-            elif c.msgtype != ROLE_TYPES[role]:
-                raise ValueError(f"{path}: topic {c.topic} has type {c.msgtype}, the bridge reads {role} as "
-                                 f"{ROLE_TYPES[role]}")
-            else:
-                conns.append(c)
-        for needed in ("colour", "depth", "camera_info"):
-            fq = r.topic(names[needed])
-            if fq not in {c.topic for c in conns}:
-                raise ValueError(f"{path}: no {needed} topic {fq} in the bag (topics: {sorted(read.unused_topics)}); "
-                                 "set it with --ros-config or SCOUT_ROS__*")
+    reader = _open(path)
+    try:
+        conns = bag_connections(reader, path, cfg, read)
         for conn, _t_ns, raw in reader.messages(connections=conns):
             read.messages += 1
             done, failed = ingest.handle(roles[conn.topic], bytes(raw))
@@ -112,6 +147,8 @@ def iter_bag_frames(path: Path, cfg: Any, *, read: BagRead | None = None, min_in
                 if max_frames and read.frames >= max_frames:
                     read.rejected.update(ingest.rejected)
                     return
+    finally:
+        reader.close()
     for exc in ingest.flush():
         if on_reject is not None:
             on_reject(exc.reason, exc.detail)
@@ -229,6 +266,7 @@ def cmd_bag(args: argparse.Namespace) -> int:
         raise ValueError("give --vocabulary LABELS (or --scenario, whose vocabulary is used)")
     if args.perception == "simulated" and not (args.scenario and cfg.ros.segmentation_topic):
         raise ValueError("the simulated backend needs --scenario and a segmentation topic (simulator bags only)")
+    check_bag(bag, cfg)  # a bag the configuration cannot read fails here, before any service starts
     out_dir = Path(args.out or f"out/{time.strftime('%Y%m%d-%H%M%S')}-bag-{bag.stem}")
     services = ("sim", "perception", "graph") if args.scenario else ("perception", "graph")
     opts = StackOptions(scenario_path=scenario_path, vocabulary=vocabulary, perception=args.perception,

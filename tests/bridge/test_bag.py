@@ -100,6 +100,13 @@ def test_bag_reader_sqlite_and_refusals(tmp_path: Path,
         assert np.abs(a.depth - b.depth).max() <= 0.0005 + 1e-6  # 16UC1 millimetres
     with pytest.raises(ValueError, match="no colour topic"):
         list(iter_bag_frames(tmp_path / "bag", BridgeConfig(ros=RosConfig(colour_topic="elsewhere")), read=BagRead()))
+    # The command refuses such a bag before it starts any service (exit code 2, one line).
+    (tmp_path / "wrong.yaml").write_text("ros:\n  colour_topic: elsewhere\n")
+    proc = subprocess.run([sys.executable, "-m", "scout", "bag", str(tmp_path / "bag"), "--vocabulary", "cup",
+                           "--ros-config", str(tmp_path / "wrong.yaml"), "--out", str(tmp_path / "o")],
+                          cwd=REPO_ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "no colour topic /elsewhere" in proc.stderr, proc.stderr
+    assert not (tmp_path / "o").exists()
 
 
 def _score(graph: object, truth: GroundTruth) -> dict[str, float]:
