@@ -178,7 +178,7 @@ class Bridge:
             self.node.count("goals.sent")
             log.info("goal sent to Nav2", extra=kv(goal_id=goal.goal_id, x_m=round(goal.x_m, 3),
                                                    y_m=round(goal.y_m, 3), yaw_rad=round(goal.yaw_rad, 3)))
-        arrival = self.tracker.check(self.robot_pose(), now)
+        arrival = self.tracker.check(self.robot_pose() if self.tracker.goal is not None else None, now)
         if arrival is not None:
             if arrival.reached and arrival.pose is not None:
                 self.awaiting = _Awaiting(arrival.goal_id, self.ingest.sync.clock_s, now +

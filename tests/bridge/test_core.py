@@ -102,6 +102,14 @@ def test_tf_chain_composition_stale_and_unknown() -> None:
     with pytest.raises(RosInputError) as err:
         tf.lookup("map", "cam", 11.0, tolerance_s=0.05)
     assert err.value.reason == "stale_tf"
+    # A later sample: stamps between two samples are interpolated (translation linear, rotation slerp).
+    T_later = R.base_matrix(3.0, 2.0, 1.5)
+    tf.add_message(_decode(R.tf_message(R.transform(12.0, "map", "base_link", T_later)), rmw.TF_MESSAGE), static=False)
+    mid = tf.lookup("map", "base_link", 11.0, tolerance_s=0.05)
+    assert np.allclose(mid, R.base_matrix(2.0, 2.0, 1.0), atol=1e-9)
+    with pytest.raises(RosInputError) as err:
+        tf.lookup("map", "cam", 9.9, tolerance_s=0.05)  # before the oldest sample
+    assert err.value.reason == "stale_tf"
     with pytest.raises(RosInputError) as err:
         tf.lookup("map", "other_cam", 10.0, tolerance_s=0.05)
     assert err.value.reason == "unknown_tf"
@@ -127,7 +135,8 @@ def test_sync_matches_nearest_stamps_and_counts_refusals() -> None:
     _feed(ingest, "tf", R.tf_message(R.transform(3.01, "map", "base_link", R.base_matrix(1.0, 0.0, 0.0))))
     done, failed = _feed(ingest, "depth", R.image(3.02, "cam", mm, "16UC1"))
     assert len(done) == 1 and not failed
-    assert done[0].stamp_s == 3.0 and np.allclose(done[0].depth_m, 1.5) and done[0].T_world_cam[0, 3] == 1.0
+    assert done[0].stamp_s == 3.0 and np.allclose(done[0].depth_m, 1.5)
+    assert math.isclose(done[0].T_world_cam[0, 3], 1.0 / 1.01)  # TF interpolated between 2.0 (x 0) and 3.01 (x 1)
     frame = ingest.to_frame(done[0], goal_id=4)
     assert (frame.frame_id, frame.goal_id, frame.intrinsics.cx) == (0, 4, 3.0)
     # Depth 0.2 s away: unmatched once the wait is over.

@@ -223,7 +223,8 @@ def test_ros_robot_frames_reach_the_graph_goals_reach_nav2_markers_reach_rviz(
             for role in images:
                 robot.send(role, late[role])
             assert wait_until(lambda base=base: sent_all(base, images), timeout_s=10)
-            robot.send("tf", R.tf_message(R.transform(stamp[0] + dt, "map", "base_link", T_world_base)))  # the clock
+            clock = R.frame_messages(frame, stamp_s=stamp[0] + dt, T_world_base=T_world_base)["depth"]
+            robot.send("depth", clock)  # moves the clock on (a TF sample would let TF interpolate up to it)
             assert wait_until(lambda reason=reason: refused(reason), timeout_s=10), (
                 str(sorted(counters().items())), procs[0].log_text()[-3000:])
         # The prior map and the robot description the planner asks for.
