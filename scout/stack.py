@@ -34,6 +34,19 @@ log = logging.getLogger("scout.stack")
 ENDPOINT_FILE = "endpoint.txt"
 
 
+def bus_limits_env(scenario_path: Path, sim_env: dict[str, str] | None = None) -> dict[str, str]:
+    """The services' image payload limits from the camera (``BusConfig.max_image_*``): the scene's, or the sim's
+    ``SCOUT_WIDTH``/``SCOUT_HEIGHT`` when given larger; a frame larger than that is refused from its header, before
+    anything is copied or decoded."""
+    from services.sim.scenario import load_scenario
+
+    cam = load_scenario(str(scenario_path), validate=False).camera
+    sim_env = sim_env or {}
+    width = max(cam.width, int(sim_env.get("SCOUT_WIDTH", 0) or 0))
+    height = max(cam.height, int(sim_env.get("SCOUT_HEIGHT", 0) or 0))
+    return {"SCOUT_BUS__MAX_IMAGE_WIDTH": str(width), "SCOUT_BUS__MAX_IMAGE_HEIGHT": str(height)}
+
+
 @dataclass(kw_only=True)
 class LauncherConfig:
     """The launcher's own bus settings when it joins running services (``SCOUT_BUS__*`` apply)."""
@@ -103,6 +116,7 @@ class Stack:
     def _service_specs(self, endpoint: str, state_dir: Path) -> list[ServiceSpec]:
         o = self.opts
         bus_env = {
+            **bus_limits_env(o.scenario_path, o.extra_env.get("sim")),
             # Client mode, as in compose: every service talks only through the launcher's hub on loopback and
             # listens on no socket of its own (peers listened on every interface at a random port and meshed over
             # the host's external address).

@@ -132,6 +132,51 @@ def vocab_from_message(msg: Vocabulary) -> Vocab:
                         embeddings=msg.embeddings, logit_scale=msg.logit_scale, log_prior=msg.label_log_prior)
 
 
+class TsdfWorker:
+    """Integrates frames into the TSDF on its own thread, newest first: a frame waiting when a newer one arrives is
+    dropped and counted (``graph.tsdf_dropped``), so a slow TSDF never delays the graph nor grows a queue."""
+
+    def __init__(self, tsdf: TsdfMap, node: Node) -> None:
+        self.tsdf = tsdf
+        self.node = node
+        self._slot: queue.Queue[Frame] = queue.Queue(maxsize=1)
+        self._thread = threading.Thread(target=self._run, name="graph-tsdf", daemon=True)
+        self._thread.start()
+
+    def submit(self, frame: Frame) -> None:
+        """Queue ``frame`` for integration, replacing a frame still waiting."""
+        try:
+            self._slot.put_nowait(frame)
+        except queue.Full:
+            try:
+                self._slot.get_nowait()
+                self.node.count("graph.tsdf_dropped")
+            except queue.Empty:
+                pass  # the worker took it in between
+            self._slot.put_nowait(frame)  # only this (the graph worker's) thread puts
+
+    def _run(self) -> None:
+        while not self.node.stopping.is_set():
+            try:
+                frame = self._slot.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            t0 = time.perf_counter()
+            try:
+                self.tsdf.integrate(frame.depth, frame.intrinsics, frame.T_world_cam)
+            except Exception:  # a bad frame must not stop the TSDF thread; logged with traceback and counted
+                self.node.count("errors.tsdf")
+                log.exception("TSDF integration failed", extra=kv(frame_id=frame.frame_id))
+                continue
+            self.node.count("graph.tsdf_integrated")
+            log.debug("frame in the TSDF", extra=kv(frame_id=frame.frame_id,
+                                                    tsdf_ms=round((time.perf_counter() - t0) * 1e3, 2)))
+
+    def join(self, timeout_s: float) -> None:
+        """Wait for the thread to end (it ends once the node is stopping)."""
+        self._thread.join(timeout=timeout_s)
+
+
 class GraphService:
     """The worker side of the service: owns the core, the TSDF, the persisted state and the latest graph."""
 
@@ -142,7 +187,7 @@ class GraphService:
         self.core = Psgg(cfg.psgg)
         self.version = 0
         self.stamp_s = 0.0
-        self.tsdf = TsdfMap(cfg.tsdf) if cfg.tsdf.enabled else None
+        self.tsdf = TsdfWorker(TsdfMap(cfg.tsdf), node) if cfg.tsdf.enabled else None
         self.vocabs: dict[str, Vocab] = {}
         # Frame ids named by recent goal results; the tuple is replaced whole, so the cache reads it without a lock.
         # Membership in the core's set of integrated ids is read from the frame subscriber's thread without
@@ -252,15 +297,12 @@ class GraphService:
                                              "the perception service did not provide it")
             return
         frame = self.frames.wait_for(msg.frame_id, timeout_s=self.cfg.frame_wait_s, stopping=self.node.stopping)
-        tsdf_s = 0.0
         if frame is None:
             self.node.count("graph.frame_missing")
             log.info("frame did not arrive, integrating observations without depth",
                      extra=kv(frame_id=msg.frame_id, wait_s=self.cfg.frame_wait_s))
         elif self.tsdf is not None:
-            t0 = time.perf_counter()
-            self.tsdf.integrate(frame.depth, frame.intrinsics, frame.T_world_cam)
-            tsdf_s = time.perf_counter() - t0
+            self.tsdf.submit(frame)  # on its own thread: the graph update never waits for the TSDF
         t0 = time.perf_counter()
         with self.lock:
             if self.core.vocab is None or self.core.vocab.vocabulary_id != vocab.vocabulary_id:
@@ -287,8 +329,7 @@ class GraphService:
             frame_id=msg.frame_id, version=graph.version, observations=len(msg.observations), nodes=len(graph.nodes),
             edges=len(graph.edges), created=len(report.created), updated=len(report.updated),
             merged=len(report.merged), rejected=len(report.rejected), missed=len(report.missed),
-            hidden=graph.n_hidden, integrate_ms=round(integrate_s * 1e3, 2),
-            tsdf_ms=round(tsdf_s * 1e3, 2)))
+            hidden=graph.n_hidden, integrate_ms=round(integrate_s * 1e3, 2)))
 
     def _snapshot(self, *, frame_id: int) -> SceneGraph:
         return self.core.to_message(version=self.version, frame_id=frame_id, stamp_s=self.stamp_s)
@@ -310,6 +351,8 @@ def run(cfg: GraphConfig) -> None:
         # After a burst (a flood, an oversized payload) the freed receive buffers go back to the OS (common/memory.py).
         node.spin(tick=node_trimmer(node).tick)
         worker.join(timeout=5.0)
+        if service.tsdf is not None:
+            service.tsdf.join(timeout_s=5.0)
 
 
 def main(argv: list[str] | None = None) -> None:

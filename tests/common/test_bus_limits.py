@@ -15,7 +15,7 @@ from common import keys as K
 from common import messages as m
 from common.bus import BusConfig, Node, PayloadLimit, check_declared_shapes, payload_limits
 from common.samples import sample_messages
-from common.testing import LoopbackBus, wait_until
+from common.testing import REPO_ROOT, LoopbackBus, wait_until
 
 CAMERA = {"image_width": 320, "image_height": 240, "labels": 3, "embedding_dim": 8}
 
@@ -145,3 +145,14 @@ def test_a_vocabulary_reply_beyond_the_configured_size_is_refused(bus: LoopbackB
         client.limit_payloads(labels=32)
         assert client.get(K.VOCABULARY, timeout_s=1.0) is None
         assert client.counters[f"rejected.{K.VOCABULARY}"] >= 1
+
+
+def test_the_launcher_limits_images_to_the_scenes_camera(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from scout.stack import bus_limits_env
+
+    scene = tmp_path / "scene.yaml"
+    scene.write_text((REPO_ROOT / "scenarios" / "simple.yaml").read_text().replace("width: 640,", "width: 320,")
+                     .replace("height: 480,", "height: 200,"))
+    assert bus_limits_env(scene) == {"SCOUT_BUS__MAX_IMAGE_WIDTH": "320", "SCOUT_BUS__MAX_IMAGE_HEIGHT": "200"}
+    # a sim told to render larger than the scene's camera gets its frames through
+    assert bus_limits_env(scene, {"SCOUT_WIDTH": "800"})["SCOUT_BUS__MAX_IMAGE_WIDTH"] == "800"
