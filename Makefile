@@ -8,7 +8,7 @@ PERCEPTION ?= embedded
 
 TRIALS ?= 0,1,2
 
-.PHONY: setup run mission smoke test lint snapshot bench clean
+.PHONY: setup run mission smoke test compose-test lint snapshot bench clean
 
 setup: $(STAMP)
 
@@ -33,6 +33,11 @@ snapshot: setup
 
 test: setup
 	$(BIN)/python -m pytest
+
+# The compose deployment on a real Docker Engine (../shared/tools/container-engine; minutes): build, a mission, the
+# secured profile, each service killed and restarted. Needs no venv: every check runs inside the images it builds.
+compose-test:
+	scripts/compose_test.sh
 
 lint: setup
 	$(BIN)/ruff check common services scout tests bench deploy

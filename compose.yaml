@@ -16,12 +16,13 @@ x-bus-env: &bus-env
   SCOUT_LOG_LEVEL: ${SCOUT_LOG_LEVEL:-INFO}
 
 # A service is healthy while its liveliness token scout/<robot>/alive/<service> is on the router.
+# No start_interval: Docker Engine before 25 (20.10 on the development machines) refuses the key, and a short interval
+# does the same job on every engine (each check is one short-lived client session, about 0.5 s of CPU).
 x-health: &health
-  interval: 10s
-  timeout: 8s
+  interval: 5s
+  timeout: 5s
   retries: 3
   start_period: 180s                # first start loads models and meshes
-  start_interval: 2s
 
 x-service: &service
   init: true                        # PID 1 forwards SIGTERM, so services close their Zenoh sessions and exit
@@ -30,6 +31,8 @@ x-service: &service
     router: {condition: service_started}
 
 x-data: &data ${SCOUT_OUT:-./out}:/data/out
+# Images: one Dockerfile, one dependency group each (docker/Dockerfile; sizes in docs/deployment.md).
+x-build: &build {context: ., dockerfile: docker/Dockerfile}
 
 services:
   router:
@@ -37,22 +40,24 @@ services:
     init: true
     restart: unless-stopped
     command: ["--no-multicast-scouting", "--listen", "tcp/0.0.0.0:7447"]
-    ports: ["7447:7447"]            # services on other hosts connect here
+    ports: ["${SCOUT_ROUTER_PORT:-7447}:7447"]   # services on other hosts connect here (host port: SCOUT_ROUTER_PORT)
 
   sim:
     <<: *service
-    build: {context: ., dockerfile: docker/Dockerfile, args: {EXTRAS: sim}}
+    build: {<<: *build, args: {EXTRAS: sim}}
     command: ["python", "-m", "services.sim"]
     environment:
       <<: *bus-env
       SCOUT_SCENARIO: ${SCOUT_SCENARIO:-challenging}
       SCOUT_SEED: ${SCOUT_SEED:-0}
       SCOUT_PUBLISH_SEGMENTATION: "false"
+      SCOUT_STATE_DIR: /data/out/state/sim     # a restarted sim resumes at the robot's last pose
+    volumes: [*data]
     healthcheck: {<<: *health, test: ["CMD", "python", "deploy/healthcheck.py", "sim"]}
 
   perception:
     <<: *service
-    build: {context: ., dockerfile: docker/Dockerfile, args: {EXTRAS: perception}}
+    build: {<<: *build, args: {EXTRAS: perception}}
     command: ["python", "-m", "services.perception"]
     environment:
       <<: *bus-env
@@ -62,7 +67,7 @@ services:
 
   graph:
     <<: *service
-    build: {context: ., dockerfile: docker/Dockerfile, args: {EXTRAS: graph}}
+    build: {<<: *build, args: {EXTRAS: graph}}
     command: ["python", "-m", "services.graph"]
     environment:
       <<: *bus-env
@@ -72,15 +77,17 @@ services:
 
   planner:
     <<: *service
-    build: {context: ., dockerfile: docker/Dockerfile, args: {EXTRAS: planner}}
+    build: {<<: *build, args: {EXTRAS: planner}}
     command: ["python", "-m", "services.planner"]
     environment:
       <<: *bus-env
+      SCOUT_STATE_DIR: /data/out/state/planner  # a restarted planner resumes the running mission
+    volumes: [*data]
     healthcheck: {<<: *health, test: ["CMD", "python", "deploy/healthcheck.py", "planner"]}
 
   mission:
     <<: *service
-    build: {context: ., dockerfile: docker/Dockerfile, args: {EXTRAS: "sim,graph,eval"}}
+    build: {<<: *build, args: {EXTRAS: eval, EXCLUDE: rerun-sdk}}   # scores and plots; no viewer
     restart: "no"                   # one mission, then the container exits with the mission's status
     depends_on:
       router: {condition: service_started}
@@ -93,4 +100,5 @@ services:
     volumes: [*data]
     command: ["scout", "run", "--connect", "tcp/router:7447", "--scenario", "${SCOUT_SCENARIO:-challenging}",
               "--method", "${SCOUT_METHOD:-scout}", "--perception", "${SCOUT_PERCEPTION:-embedded}",
-              "--seed", "${SCOUT_SEED:-0}", "--robot", "${SCOUT_ROBOT:-robot0}", "--out", "/data/out/compose-mission"]
+              "--seed", "${SCOUT_SEED:-0}", "--robot", "${SCOUT_ROBOT:-robot0}", "--out", "/data/out/compose-mission",
+              "--max-observations", "${SCOUT_MAX_OBSERVATIONS:-50}"]

@@ -8,8 +8,8 @@ Exit codes on SIGTERM/SIGINT (what ``docker compose down`` sends, through the co
 signal lands after this function starts. Before the service's ``Node`` is open (loading the config, building the
 world, loading models, waiting for the router) the signal abandons start-up at once (``ServiceStopped``); once the
 node is open its own handler turns the signal into ``node.stopping`` and the service closes its session and
-returns. Only a signal during the interpreter's imports, before this function runs, still ends the process by the
-default action (exit -15, 143 under an init).
+returns. A signal during the interpreter's imports, before this function runs, is handled by
+``common.early_stop``, which each ``services/<name>/__main__.py`` installs first: exit 0 as well.
 """
 
 from __future__ import annotations

@@ -19,4 +19,5 @@ services:
   mission:
     command: ["scout", "run", "--connect", "tcp/router:7447", "--scenario", "${SCOUT_SCENARIO:-challenging}",
               "--method", "${SCOUT_METHOD:-scout}", "--perception", "openvocab",
-              "--seed", "${SCOUT_SEED:-0}", "--robot", "${SCOUT_ROBOT:-robot0}", "--out", "/data/out/compose-mission"]
+              "--seed", "${SCOUT_SEED:-0}", "--robot", "${SCOUT_ROBOT:-robot0}", "--out", "/data/out/compose-mission",
+              "--max-observations", "${SCOUT_MAX_OBSERVATIONS:-50}"]

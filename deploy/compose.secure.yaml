@@ -61,4 +61,5 @@ services:
     # When joining (--connect) the launcher reads SCOUT_BUS__* like a service: these credentials apply.
     command: ["scout", "run", "--connect", "tls/router:7447", "--scenario", "${SCOUT_SCENARIO:-challenging}",
               "--method", "${SCOUT_METHOD:-scout}", "--perception", "${SCOUT_PERCEPTION:-embedded}",
-              "--seed", "${SCOUT_SEED:-0}", "--robot", "${SCOUT_ROBOT:-robot0}", "--out", "/data/out/compose-mission"]
+              "--seed", "${SCOUT_SEED:-0}", "--robot", "${SCOUT_ROBOT:-robot0}", "--out", "/data/out/compose-mission",
+              "--max-observations", "${SCOUT_MAX_OBSERVATIONS:-50}"]

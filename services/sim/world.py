@@ -11,6 +11,7 @@ is ``inv(T_world_cam diag(1, -1, -1, 1))`` (OpenCV camera to OpenGL camera).
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import math
 import pkgutil
@@ -164,6 +165,12 @@ class World:
         if loader is None:
             raise RuntimeError("pybullet's eglRenderer plugin is not installed")
         path = loader.get_filename()  # type: ignore[attr-defined]
+        # Without libEGL the plugin does not fail, it ends the whole process ("failed to EGL with glad", exit 1):
+        # check first, so that "auto" falls back to TinyRenderer (the slim sim image ships no EGL/Mesa).
+        try:
+            ctypes.CDLL("libEGL.so.1")
+        except OSError as exc:
+            raise RuntimeError(f"libEGL.so.1 cannot be loaded: {exc}") from exc
         self._egl_plugin = p.loadPlugin(path, "_eglRendererPlugin", physicsClientId=self.client)
         if self._egl_plugin < 0:
             raise RuntimeError(f"loading the EGL plugin {path} failed")

@@ -1,4 +1,5 @@
-"""Static checks of compose.yaml, its overrides under deploy/ and docker/Dockerfile (no Docker engine here):
+"""Static checks of compose.yaml, its overrides under deploy/ and docker/Dockerfile (the real engine run is
+`make compose-test`, scripts/compose_test.sh):
 commands name real modules, build contexts and dependency groups exist, endpoints agree with the router's,
 environment variables name real configuration fields, and the secured profile matches common.security."""
 
@@ -67,7 +68,7 @@ def test_router_is_zenohd_with_init_no_multicast_and_an_explicit_listen_endpoint
     assert router["init"] is True and router["restart"] == "unless-stopped"
     assert "--no-multicast-scouting" in router["command"]
     assert _flag(router["command"], "--listen") == "tcp/0.0.0.0:7447"
-    assert f"{_router_port()}:{_router_port()}" in router["ports"]
+    assert f"{_router_port()}:{_router_port()}" in [_defaults(p) for p in router["ports"]]
 
 
 @pytest.mark.parametrize("name", sorted(_workers()))
@@ -218,15 +219,82 @@ def test_secured_profile_matches_the_router_and_the_roles() -> None:
 def test_dockerfile_installs_the_chosen_group_from_files_that_exist() -> None:
     text = (ROOT / "docker" / "Dockerfile").read_text()
     assert re.search(r"^ARG EXTRAS=", text, re.M)
-    install = re.search(r"pip install[^\n]*", text.replace("\\\n", " "))
-    assert install and '".${EXTRAS:+[$EXTRAS]}"' in install.group(0) and "-e" in install.group(0).split()
+    flat = text.replace("\\\n", " ")
+    install = re.search(r"requirements\.py [^\n]*\"\$\{EXTRAS\}\"[^\n]*pip --python /opt/venv/bin/python install", flat)
+    assert install, "the dependency layer installs the EXTRAS groups, from pyproject.toml"
     for line in re.findall(r"^COPY (.+)$", text, re.M):
+        if line.startswith("--from="):
+            continue
         *sources, _dest = line.split()
         for src in sources:
             assert (ROOT / src).exists(), f"COPY source {src} missing"
-    copied = {ln.split()[1] for ln in re.findall(r"^COPY .+$", text, re.M)}
+    copies = [ln for ln in re.findall(r"^COPY (.+)$", text, re.M) if not ln.startswith("--from=")]
+    copied = {ln.split()[0] for ln in copies}
     for name, svc in _workers().items():
         if "healthcheck" in svc:
             assert svc["healthcheck"]["test"][2] in copied, name
-    ignore = (ROOT / "docker" / "Dockerfile.dockerignore").read_text().split()
-    assert {".venv", "out", "models"} <= set(ignore), "keys, passwords and weights must stay out of images"
+    # Layer order for caching: the dependency install reads pyproject.toml and docker/ only; the code comes after it.
+    deps_at = flat.index("requirements.py /tmp/build/pyproject.toml")
+    for code in ("common", "services", "scout", "scenarios"):
+        assert flat.index(f"COPY {code} {code}") > deps_at, code
+    assert not re.search(r"^COPY (common|services|scout|scenarios) ", text[:text.index("FROM scratch")], re.M)
+    # The legacy builder (Engine 20.10) reads only the context's .dockerignore, BuildKit the Dockerfile's own.
+    lists = [[ln for ln in (ROOT / f).read_text().splitlines() if ln and not ln.startswith("#")]
+             for f in (".dockerignore", "docker/Dockerfile.dockerignore")]
+    assert lists[0] == lists[1]
+    assert {".venv", "out", "models"} <= set(lists[0]), "keys, passwords and weights must stay out of images"
+
+
+def test_compose_files_use_no_key_that_docker_engine_20_10_refuses() -> None:
+    """Engine 20.10 (the development machines') refuses healthcheck.start_interval (Engine >= 25)."""
+    def keys(node: Any) -> set[str]:
+        if isinstance(node, dict):
+            return set(map(str, node)) | {k for v in node.values() for k in keys(v)}
+        return {k for v in node for k in keys(v)} if isinstance(node, list) else set()
+
+    for path in [ROOT / "compose.yaml", *sorted((ROOT / "deploy").glob("compose.*.yaml"))]:
+        assert "start_interval" not in keys(yaml.safe_load(path.read_text())), path.name
+
+
+def _requirements(extras: str, exclude: str = "") -> tuple[list[str], list[str]]:
+    sys.path.insert(0, str(ROOT / "docker"))
+    try:
+        import requirements
+    finally:
+        sys.path.remove(str(ROOT / "docker"))
+    reqs = requirements.expand(PYPROJECT["project"], extras.split(","))
+    drop = requirements._names(exclude)
+    names = [requirements._name(r) for r in reqs if requirements._name(r) not in drop]
+    return reqs, names
+
+
+DEEP_LEARNING = {"torch", "torchvision", "tensorflow", "tensorflow-cpu", "jax", "transformers", "keras"}
+
+
+@pytest.mark.parametrize("name", sorted(_workers()))
+def test_each_image_installs_only_its_group_and_no_deep_learning_framework(name: str) -> None:
+    args = SERVICES[name]["build"]["args"]
+    _reqs, names = _requirements(args["EXTRAS"], args.get("EXCLUDE", ""))
+    assert not DEEP_LEARNING & set(names), f"{name}: {DEEP_LEARNING & set(names)}"
+    base = [d.split("=")[0].split(">")[0].lower() for d in PYPROJECT["project"]["dependencies"]]
+    assert all(b in names for b in base)
+    if name == "mission":
+        assert "rerun-sdk" not in names and "pybullet" not in names and "open3d-cpu" not in names
+    # openvocab (torch) only through its own override
+    assert "openvocab" not in args["EXTRAS"].split(",")
+    _reqs, ov = _requirements(OVERRIDES["openvocab"]["perception"]["build"]["args"]["EXTRAS"])
+    assert "torch" in ov
+
+
+def test_requirements_expand_self_references_and_split_no_deps(tmp_path: Path) -> None:
+    import subprocess
+
+    subprocess.run([sys.executable, str(ROOT / "docker" / "requirements.py"), str(ROOT / "pyproject.toml"),
+                    "graph,planner", str(tmp_path)], check=True, capture_output=True)
+    reqs = (tmp_path / "requirements.txt").read_text().splitlines()
+    nodeps = (tmp_path / "nodeps.txt").read_text().splitlines()
+    assert any(r.startswith("scipy") for r in reqs) and any(r.startswith("networkx") for r in reqs)
+    assert nodeps and all(r.startswith("open3d") for r in nodeps) and not any(r.startswith("open3d") for r in reqs)
+    assert len(reqs) == len(set(reqs))
+    _reqs, names = _requirements("all")
+    assert "torch" in names and "pybullet" in names  # scout[...] inside "all" is expanded

@@ -95,3 +95,40 @@ def test_client_waiting_for_the_router_exits_0_on_sigterm(name: str, tmp_path: P
     assert code == 0, proc.log_text()[-2000:]
     assert "stopped before serving (stopped while waiting for the router)" in proc.log_text()
     assert "Traceback" not in proc.log_text()
+
+
+def _service_pid(proc: ServiceProcess) -> int | None:
+    """The service process under the init (its only child), once it exists."""
+    try:
+        children = Path(f"/proc/{proc.popen.pid}/task/{proc.popen.pid}/children").read_text().split()
+    except OSError:
+        return None
+    return int(children[0]) if children else None
+
+
+def _importing(pid: int | None) -> bool:
+    """numpy's core module is mapped: the service is inside its imports (service_main has not run yet)."""
+    if pid is None:
+        return False
+    try:
+        return "_multiarray_umath" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs /proc to see the service's libraries")
+@pytest.mark.parametrize("name", SERVICES)
+def test_sigterm_while_the_service_imports_exits_0(name: str, bus: LoopbackBus, tmp_path: Path) -> None:
+    """A stop while the service still imports its dependencies (open3d, scipy, pybullet, onnxruntime: seconds under
+    load), before service_main's handlers exist. Issue 18: the first compose-test run on a real engine saw graph and
+    planner exit 143 there (compose stopped them seconds after starting them); common.early_stop fixes it."""
+    proc = _start(name, bus, tmp_path)
+    try:
+        assert wait_until(lambda: _importing(_service_pid(proc)), timeout_s=30, period_s=0.002), \
+            proc.log_text()[-2000:]
+        code = _stop(proc, within_s=10.0)
+    finally:
+        proc.stop()
+    log = proc.log_text()
+    assert code == 0, log[-2000:]
+    assert "Traceback" not in log, log[-2000:]
