@@ -27,6 +27,9 @@ x-health: &health
 x-service: &service
   init: true                        # PID 1 forwards SIGTERM, so services close their Zenoh sessions and exit
   restart: on-failure
+  # The default, stated: with a stop signal set, Docker keeps the restart policy after `docker kill --signal X` for any
+  # other X (a crash as far as the policy is concerned); without one every `docker kill` disables it.
+  stop_signal: SIGTERM
   depends_on:
     router: {condition: service_started}
 

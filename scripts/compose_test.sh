@@ -11,9 +11,11 @@
 #   4. secured: compose.yaml + deploy/compose.secure.yaml with fresh certificates (TLS with client certificates,
 #      user/password, ACL): perception's credentials putting on planner/goal are refused by the router while its own
 #      key is delivered, a wrong password is refused, and the mission completes.
-#   5. restarts: while a mission runs, each service container is killed once (`docker kill --signal SIGUSR1`: the
-#      process dies at once without cleanup, like a crash; a plain `docker kill`, SIGKILL, also disables the restart
-#      policy by Docker's design) and comes back by its `restart: on-failure` policy; the mission completes.
+#   5. restarts: while a mission runs, each service container is killed once (`docker kill --signal SIGUSR1`: no
+#      service handles it, so the process dies at once without any cleanup, like a crash) and comes back by its
+#      `restart: on-failure` policy; the mission completes. A plain `docker kill` (SIGKILL) would not do: Docker
+#      treats it as a manual stop and disables the restart policy until the next start; so does any signal when the
+#      container has no stop signal set, hence `stop_signal: SIGTERM` in compose.yaml.
 # Outputs: out/compose-test/<phase>/ (mission folders, compose logs), timings in out/compose-test/timings.txt.
 # Teardown on every exit (trap): the test's compose project is taken down (containers, networks, volumes); the
 # images stay as build cache; the Docker daemon is stopped only if this script started it.
