@@ -298,3 +298,15 @@ def test_requirements_expand_self_references_and_split_no_deps(tmp_path: Path) -
     assert len(reqs) == len(set(reqs))
     _reqs, names = _requirements("all")
     assert "torch" in names and "pybullet" in names  # scout[...] inside "all" is expanded
+
+
+def test_services_restart_on_failure_and_keep_the_policy_after_docker_kill_with_a_signal() -> None:
+    """compose-test kills each service with `docker kill --signal SIGUSR1`; Docker keeps the restart policy only
+    when the container has a stop signal set (else every `docker kill` counts as a manual stop)."""
+    for name, svc in _workers().items():
+        if name == "mission":
+            assert svc["restart"] == "no"
+            continue
+        assert svc["restart"] == "on-failure" and svc["stop_signal"] == "SIGTERM", name
+        assert svc["environment"].get("SCOUT_STATE_DIR", "").startswith(DATA_MOUNT + "/") or name == "perception", (
+            f"{name}: a restarted {name} resumes from its state folder")
