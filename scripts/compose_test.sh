@@ -140,6 +140,15 @@ timing build $(( $(date +%s) - t ))
 for svc in sim perception graph planner mission; do
   echo "image $PROJECT-$svc $(docker image inspect -f '{{.Size}}' "$PROJECT-$svc" | awk '{printf "%.0f MB", $1/1e6}')"
 done | tee "$OUT/images.txt"
+# What each service image can import: its own service, and no deep-learning framework (only openvocab brings one).
+for svc in sim perception graph planner; do
+  docker run --rm --network none "$PROJECT-$svc" python -c "
+import importlib, importlib.util as u, sys
+importlib.import_module('services.$svc.node')
+bad = [m for m in ('torch', 'tensorflow', 'transformers', 'jax') if u.find_spec(m)]
+sys.exit(f'$svc image holds {bad}' if bad else 0)" || die "the $svc image"
+done
+say "each service image imports its node module and holds no deep-learning framework"
 
 # --- plain -------------------------------------------------------------------------------------------------------
 phase plain compose.yaml
