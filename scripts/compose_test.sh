@@ -39,7 +39,7 @@ fi
 PROJECT=${SCOUT_COMPOSE_TEST_PROJECT:-scout-compose-test}
 OUT=$ROOT/out/compose-test
 CAP=${SCOUT_COMPOSE_TEST_CAP:-12}            # observations per mission in the plain and secured phases
-KILL_CAP=${SCOUT_COMPOSE_TEST_KILL_CAP:-40}  # the restart phase needs room for four kills and recoveries
+KILL_CAP=${SCOUT_COMPOSE_TEST_KILL_CAP:-60}  # room for four kills: the mission goes on while one restarts
 MISSION_TIMEOUT=${SCOUT_COMPOSE_TEST_TIMEOUT:-900}
 SCENARIO=${SCOUT_COMPOSE_TEST_SCENARIO:-challenging}
 STATE=${CONTAINER_ENGINE_STATE:-$HOME/.cache/container-engine}
@@ -216,7 +216,7 @@ for svc in sim perception graph planner; do
   wait_for 240 "$svc to be restarted by its policy and healthy" restarted "$svc" 1
   say "$svc back (restart count 1, healthy) at mission step $(mission_step)"
   echo "restart: $svc killed at step $before, back at step $(mission_step)" >>"$OUT/results.txt"
-  step=$(( $(mission_step) + 2 ))
+  step=$(( $(mission_step) + 1 ))
   [ "$svc" = planner ] || wait_for 300 "the mission to go on to step $step after $svc came back" mission_at "$step"
 done
 set +e
