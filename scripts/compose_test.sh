@@ -26,11 +26,20 @@ T0=$(date +%s)
 say() { echo "compose-test: [$(( $(date +%s) - T0 ))s] $*"; }
 die() { echo "compose-test: FAIL: $*" >&2; exit 1; }
 
-TOOLS=${SCOUT_SHARED_TOOLS:-$ROOT/../shared/tools}
+# The tools folder: SCOUT_SHARED_TOOLS, else ../shared/tools next to the repository, else the machines' fixed
+# /work/shared/tools (a clone elsewhere, e.g. CI's clean clone, still finds it)
+if [ -n "${SCOUT_SHARED_TOOLS:-}" ]; then
+  TOOLS=$SCOUT_SHARED_TOOLS
+elif [ -f "$ROOT/../shared/tools/container-engine/setup.sh" ]; then
+  TOOLS=$ROOT/../shared/tools
+else
+  TOOLS=/work/shared/tools
+fi
 SETUP=$TOOLS/container-engine/setup.sh
 if [ ! -f "$SETUP" ]; then
   echo "compose-test: FAIL: no container-engine tool at $SETUP. This test needs a Docker Engine; on the development" \
-       "machines it comes from ../shared/tools/container-engine/setup.sh next to the repository (set" \
+       "machines it comes from ../shared/tools/container-engine/setup.sh next to the repository or from" \
+       "/work/shared/tools (set" \
        "SCOUT_SHARED_TOOLS=DIR if the tools live elsewhere). Not skipped: the compose deployment is untested" \
        "without it." >&2
   exit 2
