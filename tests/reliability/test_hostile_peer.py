@@ -443,14 +443,22 @@ def test_rejected_large_payloads_leave_memory_at_baseline(stack: Stack) -> None:
         now = trims()
         return all(now[s] > before[s] for s in services)
 
-    # Baseline: after a small rejected message to each service and the trim that follows the quiet second after it.
+    wire = _frame_wire()
+
+    def rejected(svc: str) -> int:
+        return _counters(stack, svc).get(f"rejected.{receivers[svc]}", 0)
+
+    # Baseline: after one large rejected message to each service (Zenoh's receive path keeps a one-time share of
+    # its first large message, +1..+65 MiB measured, flat over later bursts: not what this test is about) and the
+    # trim that follows the quiet second after it.
+    warm = {svc: rejected(svc) for svc in services}
     start = trims()
-    node.put_raw(K.FRAME, _pack({**_frame_wire(), "frame_id": -5}))
-    node.put_raw(K.GOAL, b"\x93not a goal")
+    node.put_raw(K.FRAME, _pack({**wire, "rgb": {**wire["rgb"], "data": bytes(50 << 20)}}))
+    node.put_raw(K.GOAL, bytes(10 << 20))
+    assert wait_until(lambda: all(rejected(s) > warm[s] for s in services), timeout_s=60, period_s=0.3)
     wait_until(lambda: trimmed_since(start), timeout_s=10, period_s=0.2)  # no trims before the fix: measure anyway
     baseline = _rss_mib(stack, services)
     before = {svc: _counters(stack, svc) for svc in services}
-    wire = _frame_wire()
     sizes_mib = (10, 50, 100, 202)
     for mib in sizes_mib:  # a frame whose rgb data does not match its shape; the big ones also exceed the key limit
         node.put_raw(K.FRAME, _pack({**wire, "rgb": {**wire["rgb"], "data": bytes(mib << 20)}}))
@@ -467,8 +475,8 @@ def test_rejected_large_payloads_leave_memory_at_baseline(stack: Stack) -> None:
     wait_until(lambda: trimmed_since(after_rejects), timeout_s=10, period_s=0.2)
     after = _rss_mib(stack, services)
     print(f"RSS MiB baseline {baseline}, right after the rejections {peak}, after the quiet second {after}")
-    # 48 MiB: what Zenoh's receive path keeps after its first large message (measured +1..+30 MiB, flat over repeated
-    # bursts); before the fix a service kept +100..+300 MiB of the 362 MiB sent.
+    # 48 MiB: a margin over allocator noise (the first large message's share is in the baseline); before the fix a
+    # service kept +100..+300 MiB of the 362 MiB sent.
     assert stack.supervisor is not None
     assert all(not c.restarts for c in stack.supervisor.children.values()), "a service died"
     for svc in services:
