@@ -107,7 +107,11 @@ def check_acl(own_key: str, foreign_key: str, timeout_s: float) -> int:
                 got_own.set()
 
     listener = open_session(bus)
-    writer = open_session(bus)
+    try:
+        writer = open_session(bus)
+    except BaseException:
+        listener.close()
+        raise
     try:
         sub = listener.declare_subscriber(K.full_key(bus.robot, "**"), on_sample)
         # The foreign key first, then the own key on the same session: the router keeps a session's order, so once

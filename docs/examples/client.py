@@ -81,6 +81,13 @@ class Client:
         if namespace:
             conf.insert_json5("namespace", json.dumps(namespace))
         self.session = zenoh.open(conf)
+        try:
+            self._setup(robot, schemas)
+        except BaseException:
+            self.session.close()  # a constructor that raises must not leave its session open
+            raise
+
+    def _setup(self, robot: str, schemas: SchemaCheck) -> None:
         self.prefix = f"scout/{robot}/"
         self.schemas = schemas
         self.lock = threading.Lock()

@@ -239,19 +239,21 @@ def run(cfg: BridgeConfig) -> None:
     bus = dataclasses.replace(cfg.bus, extra={**TIMESTAMPING, **cfg.bus.extra})
     with Node("bridge", bus) as node:
         ros_session: zenoh.Session | None = None
-        if cfg.ros.connect:  # the robot's rmw_zenohd: a second session, no SCOUT namespace on its keys
-            ros_session = open_session(BusConfig(mode="peer", connect=cfg.ros.connect, robot=cfg.bus.robot,
-                                                 extra=dict(TIMESTAMPING)), stop=node.stopping)
+        ros: RosEndpoint | None = None
         r = cfg.ros
-        ros = RosEndpoint(ros_session or node.session, domain_id=r.domain_id, namespace=r.namespace,
-                          node_name=r.node_name)
         try:
+            if r.connect:  # the robot's rmw_zenohd: a second session, no SCOUT namespace on its keys
+                ros_session = open_session(BusConfig(mode="peer", connect=r.connect, robot=cfg.bus.robot,
+                                                     extra=dict(TIMESTAMPING)), stop=node.stopping)
+            ros = RosEndpoint(ros_session or node.session, domain_id=r.domain_id, namespace=r.namespace,
+                              node_name=r.node_name)
             bridge = Bridge(cfg, node, ros)
             log.info("bridge ready", extra=kv(domain_id=r.domain_id, namespace=r.namespace or "/",
                                               topics=sorted(bridge.role_topics.values()), session=ros.session_id))
             node.spin(tick=bridge.tick, period_s=0.005)
         finally:
-            ros.close()
+            if ros is not None:
+                ros.close()
             if ros_session is not None:
                 ros_session.close()
 

@@ -91,8 +91,9 @@ def test_ros_robot_frames_reach_the_graph_goals_reach_nav2_markers_reach_rviz(
     ros_bus = LoopbackBus(namespace="")
     ros_router = RouterSession(ros_bus).__enter__()
     ros_session = open_session(ros_bus.peer_config())
-    robot = RosRobot(ros_session)
+    robot: RosRobot | None = None
     try:
+        robot = RosRobot(ros_session)
         procs.append(start_service("services.bridge", env={
             **env, "SCOUT_ROS__CONNECT": ros_bus.endpoint, "SCOUT_ROS__NAMESPACE": NS,
             "SCOUT_ROS__SEGMENTATION_TOPIC": "camera/segmentation",
@@ -255,7 +256,7 @@ def test_ros_robot_frames_reach_the_graph_goals_reach_nav2_markers_reach_rviz(
         assert "ROS input rejected" in log and "yuv422" in log and "nowhere_frame" in log
         assert all(p.alive() for p in procs)
     finally:
-        for sub in robot.subs:
+        for sub in robot.subs if robot is not None else []:
             sub.undeclare()
         ros_session.close()
         ros_router.__exit__()
