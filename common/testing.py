@@ -7,6 +7,7 @@ each other; ``RouterSession`` runs the hub (a router-mode session in the test pr
 
 from __future__ import annotations
 
+import base64
 import os
 import signal
 import subprocess
@@ -147,3 +148,14 @@ def wait_until(predicate: Callable[[], Any], *, timeout_s: float, period_s: floa
         if time.monotonic() >= deadline:
             return False
         time.sleep(period_s)
+
+
+def jsonable(raw: Any) -> Any:
+    """A decoded msgpack value as JSON sees it (what the JSON Schemas describe): bin as base64 text."""
+    if isinstance(raw, bytes):
+        return base64.b64encode(raw).decode()
+    if isinstance(raw, dict):
+        return {k: jsonable(v) for k, v in raw.items()}
+    if isinstance(raw, list):
+        return [jsonable(v) for v in raw]
+    return raw

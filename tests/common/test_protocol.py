@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import base64
 import dataclasses
 import typing
 from pathlib import Path
-from typing import Any
 
 import jsonschema
 import msgpack
@@ -16,6 +14,7 @@ from common import keys as K
 from common import messages as m
 from common.fielddocs import FIELD_DOCS
 from common.schema import json_schema, load_shipped_schema
+from common.testing import jsonable
 from scout import protocol
 
 GOLDEN = Path(__file__).resolve().parents[1] / "data" / "golden"
@@ -77,15 +76,6 @@ def test_the_doc_lists_every_key_message_and_error_code() -> None:
     assert "C-order" in text and "little-endian" in text and "graph.query" in text
 
 
-def _jsonable(raw: Any) -> Any:
-    """A decoded msgpack value as JSON sees it: bin as base64 text (what the schemas say)."""
-    if isinstance(raw, bytes):
-        return base64.b64encode(raw).decode()
-    if isinstance(raw, dict):
-        return {k: _jsonable(v) for k, v in raw.items()}
-    if isinstance(raw, list):
-        return [_jsonable(v) for v in raw]
-    return raw
 
 
 @pytest.mark.parametrize("path", sorted(GOLDEN.glob("*.msgpack")), ids=lambda p: p.stem)
@@ -93,7 +83,7 @@ def test_golden_messages_validate_against_their_shipped_schema(path: Path) -> No
     raw = msgpack.unpackb(path.read_bytes())
     schema = load_shipped_schema(raw["type"])
     jsonschema.Draft202012Validator.check_schema(schema)
-    jsonschema.Draft202012Validator(schema).validate(_jsonable(raw))
+    jsonschema.Draft202012Validator(schema).validate(jsonable(raw))
 
 
 def test_schemas_reject_what_the_decoder_rejects() -> None:

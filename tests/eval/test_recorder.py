@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import base64
 import json
 from pathlib import Path
 
@@ -13,23 +12,30 @@ from mcap.reader import make_reader
 from common.bus import Node
 from common.messages import encode
 from common.samples import sample_messages
-from common.testing import LoopbackBus, RouterSession, wait_until
+from common.testing import LoopbackBus, RouterSession, jsonable, wait_until
 from scout.bustools import pubsub_keys
 from scout.recorder import Recorder, read_recording, replay
 
 SAMPLES = sample_messages()
 
 
-def test_record_then_replay_onto_another_bus(bus: LoopbackBus, client: Node, tmp_path: Path) -> None:
+def record_every_sample(bus: LoopbackBus, client: Node, path: Path) -> list[str]:
+    """Record one sample of every pub/sub key plus a garbage frame (recorded as it travelled, type 'unknown');
+    the keys, in the order sent."""
     keys = pubsub_keys()
-    path = tmp_path / "mission.mcap"
     with Node("recorder", bus.peer_config(), handle_signals=False) as rec_node, Recorder(rec_node, path) as rec:
         pubs = {k: client.publisher(k, block=True) for k in keys}
         assert wait_until(lambda: all(p.has_subscribers for p in pubs.values()), timeout_s=10.0)
         for k in keys:
             pubs[k].put(SAMPLES[k])
-        client.session.put(client.key("sim/frame"), b"\xc1 garbage")  # recorded as it travelled, type 'unknown'
+        client.session.put(client.key("sim/frame"), b"\xc1 garbage")
         assert wait_until(lambda: rec.count == len(keys) + 1, timeout_s=10.0)
+    return keys
+
+
+def test_record_then_replay_onto_another_bus(bus: LoopbackBus, client: Node, tmp_path: Path) -> None:
+    path = tmp_path / "mission.mcap"
+    keys = record_every_sample(bus, client, path)
     recorded = list(read_recording(path))
     assert [r.key for r in recorded if r.payload != b"\xc1 garbage"] == keys
     assert all(r.payload == encode(SAMPLES[r.key]) for r in recorded if r.payload != b"\xc1 garbage")
@@ -47,27 +53,12 @@ def test_record_then_replay_onto_another_bus(bus: LoopbackBus, client: Node, tmp
     assert got["mission/status"] == encode(SAMPLES["mission/status"])
 
 
-def _jsonable(raw: object) -> object:
-    if isinstance(raw, bytes):
-        return base64.b64encode(raw).decode()
-    if isinstance(raw, dict):
-        return {k: _jsonable(v) for k, v in raw.items()}
-    if isinstance(raw, list):
-        return [_jsonable(v) for v in raw]
-    return raw
 
 
 def test_a_recording_decodes_with_mcap_and_its_own_json_schemas(bus: LoopbackBus, client: Node,
                                                                   tmp_path: Path) -> None:
-    keys = pubsub_keys()
     path = tmp_path / "mission.mcap"
-    with Node("recorder", bus.peer_config(), handle_signals=False) as rec_node, Recorder(rec_node, path) as rec:
-        pubs = {k: client.publisher(k, block=True) for k in keys}
-        assert wait_until(lambda: all(p.has_subscribers for p in pubs.values()), timeout_s=10.0)
-        for k in keys:
-            pubs[k].put(SAMPLES[k])
-        client.session.put(client.key("sim/frame"), b"\xc1 garbage")
-        assert wait_until(lambda: rec.count == len(keys) + 1, timeout_s=10.0)
+    keys = record_every_sample(bus, client, path)
     # Only mcap, msgpack, jsonschema and what the file carries from here on.
     decoded: dict[str, dict] = {}
     schemaless = 0
@@ -80,7 +71,7 @@ def test_a_recording_decodes_with_mcap_and_its_own_json_schemas(bus: LoopbackBus
             assert schema.encoding == "jsonschema"
             doc = json.loads(schema.data)
             msg = msgpack.unpackb(message.data)
-            jsonschema.Draft202012Validator(doc).validate(_jsonable(msg))
+            jsonschema.Draft202012Validator(doc).validate(jsonable(msg))
             assert msg["type"] == schema.name == doc["properties"]["type"]["const"]
             decoded[channel.topic] = msg
     assert schemaless == 1  # the garbage payload, kept as it travelled
