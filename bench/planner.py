@@ -6,7 +6,10 @@ Two scales:
 - large: a 30 x 20 m hall with shelf rows holding 500 nodes and a lattice spacing fitted to give about 10,000
   candidates; decisions timed from several robot positions.
 Both scales run with the paper's gain (ΔH) and, as ``*_dirichlet``, with the Dirichlet belief's expected epistemic
-gain (ΔI over 30 labels, ``services/planner/ugt.py``). Prints a table and ends with one line of JSON.
+gain (ΔI over 30 labels, ``services/planner/ugt.py``).
+Ray rate (``rays``): the large scale's visibility (Vis(v, i) for its ~10,000 candidates against the 500 boxes) timed
+whole and by its ray casts alone, beside a bare Open3D ``RaycastingScene`` holding the same boxes as one mesh and
+casting the same rays in one call. Prints a table and ends with one line of JSON.
 Run: ``.venv/bin/python bench/planner.py [--quick]``.
 """
 
@@ -21,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -29,6 +33,7 @@ from services.planner import synthetic as S
 from services.planner.config import PlannerConfig
 from services.planner.mission import Mission
 from services.planner.ugt import lattice_positions, nodes_from_graph
+from services.planner.visibility import _BOX_TRIANGLES, VisibilityModel, box_corners
 
 STAGES = ("travel", "candidates", "visibility", "scoring", "total")
 
@@ -94,16 +99,22 @@ def hall(width_m: float = 30.0, depth_m: float = 20.0, n_nodes: int = 500, res_m
     return OccupancyMap(resolution_m=res_m, origin_x_m=0.0, origin_y_m=0.0, grid=grid), nodes
 
 
+def lattice_spacing(probe: Mission, target_candidates: int) -> float:
+    """The lattice spacing that gives about ``target_candidates`` candidates (8 headings per point)."""
+    n_free = int(probe.grid.traversable.sum())
+    spacing = math.sqrt(n_free * probe.grid.resolution_m**2 * 8 / target_candidates)
+    while len(lattice_positions(probe.grid, spacing)) * 8 < 0.97 * target_candidates:
+        spacing -= probe.grid.resolution_m
+    return spacing
+
+
 def bench_large(n_decisions: int, target_candidates: int = 10_000, *, dirichlet: bool = False) -> dict[str, float]:
     occ, nodes = hall()
     robot = S.robot_description(x_m=1.0, y_m=1.0)
     # Fit the lattice spacing to about target_candidates candidates (8 headings per point).
     probe = Mission(PlannerConfig(), mission_id="probe", method="scout", max_steps=1, occupancy=occ, robot=robot,
                     graph=None)
-    n_free = int(probe.grid.traversable.sum())
-    spacing = math.sqrt(n_free * probe.grid.resolution_m**2 * 8 / target_candidates)
-    while len(lattice_positions(probe.grid, spacing)) * 8 < 0.97 * target_candidates:
-        spacing -= probe.grid.resolution_m
+    spacing = lattice_spacing(probe, target_candidates)
     cfg = PlannerConfig(geo_spacing_m=spacing)
     t0 = time.perf_counter()
     m = Mission(cfg, mission_id="bench", method="scout", max_steps=n_decisions, occupancy=occ, robot=robot,
@@ -128,6 +139,65 @@ def bench_large(n_decisions: int, target_candidates: int = 10_000, *, dirichlet:
     return out
 
 
+class _RecordingVisibility(VisibilityModel):
+    """The planner's visibility model, keeping the rays it casts and the time spent casting them (bench only)."""
+
+    def __init__(self, *args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(*args, **kwargs)
+        self.rays: list[np.ndarray] = []
+        self.cast_s = 0.0
+
+    def _cast(self, rays: np.ndarray) -> np.ndarray:
+        t0 = time.perf_counter()
+        node = super()._cast(rays)
+        self.cast_s += time.perf_counter() - t0
+        self.rays.append(rays)
+        return node
+
+
+def bench_rays(repeats: int = 3, target_candidates: int = 10_000) -> dict[str, float]:
+    """Rays per second of the planner's visibility and of a bare RaycastingScene on the same rays and boxes."""
+    occ, nodes = hall()
+    robot = S.robot_description(x_m=1.0, y_m=1.0)
+    probe = Mission(PlannerConfig(), mission_id="probe", method="scout", max_steps=1, occupancy=occ, robot=robot,
+                    graph=None)
+    cfg = probe.cfg
+    xy = lattice_positions(probe.grid, lattice_spacing(probe, target_candidates))
+    headings = np.linspace(-math.pi, math.pi, cfg.geo_headings, endpoint=False)
+    cand_xy, cand_yaw = np.repeat(xy, len(headings), axis=0), np.tile(headings, len(xy))
+    box_min, box_max = np.array([n.box_min for n in nodes]), np.array([n.box_max for n in nodes])
+    whole, casts, bare = [], [], []
+    model = None
+    for _ in range(repeats):
+        model = _RecordingVisibility(box_min, box_max, intrinsics=robot.intrinsics,
+                                     camera_height_m=robot.camera_height_m, camera_pitch_rad=robot.camera_pitch_rad,
+                                     stride_px=cfg.ray_stride_px, max_range_m=robot.max_range_m,
+                                     centers=np.array([n.center for n in nodes]))
+        t0 = time.perf_counter()
+        model.compute(cand_xy, cand_yaw)
+        whole.append(time.perf_counter() - t0)
+        casts.append(model.cast_s)
+    assert model is not None
+    rays = np.concatenate(model.rays).astype(np.float32)
+    verts = box_corners(box_min, box_max).reshape(-1, 3).astype(np.float32)
+    tris = (_BOX_TRIANGLES[None] + (8 * np.arange(len(nodes), dtype=np.uint32))[:, None, None]).reshape(-1, 3)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(tris))
+    rays_t = o3d.core.Tensor(rays)
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        scene.cast_rays(rays_t)["t_hit"].numpy()
+        bare.append(time.perf_counter() - t0)
+    n = len(rays)
+    out = {"candidates": len(cand_xy), "nodes": len(nodes), "rays": n,
+           "visibility_ms": 1e3 * statistics.median(whole), "casts_ms": 1e3 * statistics.median(casts),
+           "bare_open3d_ms": 1e3 * statistics.median(bare)}
+    out.update(visibility_rays_per_s=n / statistics.median(whole), casts_rays_per_s=n / statistics.median(casts),
+               bare_open3d_rays_per_s=n / statistics.median(bare))
+    out["casts_to_bare_ratio"] = out["casts_rays_per_s"] / out["bare_open3d_rays_per_s"]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="fewer decisions")
@@ -136,11 +206,17 @@ def main() -> None:
     paper_d = bench_paper(10 if args.quick else 30, dirichlet=True)
     large = bench_large(3 if args.quick else 7)
     large_d = bench_large(3 if args.quick else 7, dirichlet=True)
+    rays = bench_rays(2 if args.quick else 3)
     for name, r in (("paper", paper), ("paper_dirichlet", paper_d), ("large", large), ("large_dirichlet", large_d)):
         print(f"{name:15s} decisions={r['decisions']:3.0f} candidates={r['n_candidates']:7.0f} "
               f"rays_cast={r['rays_cast']:9.0f}  median ms: " + "  ".join(f"{k}={r[k]:.1f}" for k in STAGES)
               + f"  (first decision {r['first_decision_ms']:.1f} ms, setup {r['setup_ms']:.0f} ms)")
-    print(json.dumps({"paper": paper, "paper_dirichlet": paper_d, "large": large, "large_dirichlet": large_d}))
+    print(f"rays: {rays['rays']:.0f} rays for {rays['candidates']} candidates x {rays['nodes']} boxes: visibility "
+          f"{rays['visibility_ms']:.0f} ms ({rays['visibility_rays_per_s'] / 1e6:.1f} M rays/s whole, "
+          f"{rays['casts_rays_per_s'] / 1e6:.1f} M rays/s in its casts); bare RaycastingScene "
+          f"{rays['bare_open3d_ms']:.0f} ms ({rays['bare_open3d_rays_per_s'] / 1e6:.1f} M rays/s)")
+    print(json.dumps({"paper": paper, "paper_dirichlet": paper_d, "large": large, "large_dirichlet": large_d,
+                      "rays": rays}))
 
 
 if __name__ == "__main__":

@@ -1,23 +1,31 @@
-"""Latency of a 640x480 RGB-D frame from a publisher process to a subscriber process, and the codec's cost.
+"""Latency of a 640x480 RGB-D frame from a publisher process to a subscriber process, the codec's cost, and the
+ratio to bare Zenoh sending the same bytes.
 
 Topology as in ``scout run``: a hub (router session) in this process, the subscriber a peer here, the publisher
 a peer in a child process, all on loopback. Latency is measured from just before ``encode`` in the publisher to
-just after ``decode`` in the subscriber (one machine, one clock). Targets: p50 < 10 ms, codec < 2 ms.
+just after ``decode`` in the subscriber (one machine, one clock). The bare run sends the same encoded bytes with a
+plain ``zenoh`` publisher (BLOCK congestion control, as SCOUT's frames) to a plain subscriber that takes the payload
+as bytes, timed from just before ``put`` to the callback, with the send time in the attachment. The two run in
+alternating rounds on the same hub, so that machine load falls on both alike. Targets: p50 < 10 ms, codec < 2 ms,
+SCOUT p50 within 1.2x of bare Zenoh's.
 
-    python bench/transport.py [--frames 300] [--rate-hz 30]
+    python bench/transport.py [--frames 300] [--rate-hz 30] [--rounds 2]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import struct
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -39,21 +47,45 @@ def make_frame(frame_id: int, *, width: int = 640, height: int = 480) -> m.Frame
     )
 
 
-def run_publisher(endpoint: str, namespace: str, frames: int, rate_hz: float) -> None:
+def _paced(frames: int, rate_hz: float) -> Iterator[int]:
+    """Frame indices at ``rate_hz``, sleeping between them."""
+    period = 1.0 / rate_hz
+    next_t = time.monotonic()
+    for i in range(frames):
+        yield i
+        next_t += period
+        time.sleep(max(0.0, next_t - time.monotonic()))
+
+
+def run_bare_publisher(bus: BusConfig, frames: int, rate_hz: float) -> None:
+    """The same encoded frame bytes with a plain Zenoh publisher; the send time travels in the attachment."""
+    payload = m.encode(make_frame(0))
+    with zenoh.open(bus.zenoh_config()) as session:
+        pub = session.declare_publisher(K.full_key(bus.robot, K.FRAME),
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+        # The stub types matching_status as bool; at run time it is a MatchingStatus with .matching.
+        if not wait_until(lambda: bool(pub.matching_status.matching), timeout_s=20.0):  # type: ignore[attr-defined]
+            raise SystemExit("no bare subscriber appeared")
+        for _ in _paced(frames, rate_hz):
+            pub.put(payload, attachment=struct.pack("<d", time.time()))
+        time.sleep(0.5)
+        pub.undeclare()
+
+
+def run_publisher(endpoint: str, namespace: str, frames: int, rate_hz: float, *, bare: bool = False) -> None:
     bus = BusConfig(mode="peer", connect=[endpoint], namespace=namespace)
+    if bare:
+        run_bare_publisher(bus, frames, rate_hz)
+        return
     template = make_frame(0)
     with Node("bench-pub", bus) as node:
         pub = node.publisher(K.FRAME, block=True)
         if not wait_until(lambda: pub.has_subscribers, timeout_s=20.0):
             raise SystemExit("no subscriber appeared")
-        period = 1.0 / rate_hz
-        next_t = time.monotonic()
-        for i in range(frames):
+        for i in _paced(frames, rate_hz):
             msg = m.Frame(frame_id=i, goal_id=0, stamp_s=time.time(), T_world_cam=template.T_world_cam,
                           intrinsics=template.intrinsics, rgb=template.rgb, depth=template.depth)
             pub.put(msg)
-            next_t += period
-            time.sleep(max(0.0, next_t - time.monotonic()))
         time.sleep(0.5)
 
 
@@ -71,55 +103,100 @@ def codec_times_ms(iterations: int = 200) -> tuple[list[float], list[float]]:
     return enc, dec
 
 
+def _run_child(lb: LoopbackBus, *, frames: int, rate_hz: float, bare: bool) -> None:
+    cmd = [sys.executable, __file__, "--role", "bare-pub" if bare else "pub", "--endpoint", lb.endpoint,
+           "--namespace", lb.namespace, "--frames", str(frames), "--rate-hz", str(rate_hz)]
+    child = subprocess.Popen(cmd)
+    try:
+        child.wait(timeout=60 + frames / rate_hz)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait(timeout=10)
+
+
+def _p(values: list[float], q: float) -> float:
+    return round(float(np.percentile(np.array(values), q)), 3)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--frames", type=int, default=300)
+    p.add_argument("--frames", type=int, default=300, help="frames per method, split over the rounds")
     p.add_argument("--rate-hz", type=float, default=30.0)
-    p.add_argument("--role", choices=["bench", "pub"], default="bench")
+    p.add_argument("--rounds", type=int, default=2, help="alternating SCOUT / bare rounds")
+    p.add_argument("--role", choices=["bench", "pub", "bare-pub"], default="bench")
     p.add_argument("--endpoint", default="")
     p.add_argument("--namespace", default="")
     args = p.parse_args()
-    if args.role == "pub":
-        run_publisher(args.endpoint, args.namespace, args.frames, args.rate_hz)
+    if args.role != "bench":
+        run_publisher(args.endpoint, args.namespace, args.frames, args.rate_hz, bare=args.role == "bare-pub")
         return
 
     enc, dec = codec_times_ms()
     codec = np.array(enc) + np.array(dec)
     lb = LoopbackBus()
-    latencies_ms: list[float] = []
+    per_round = max(10, args.frames // args.rounds)
     lock = threading.Lock()
+    scout_ms: list[float] = []
+    bare_ms: list[float] = []
+    current: list[float] = []
 
     def on_frame(msg: m.Frame) -> None:
         dt_ms = (time.time() - msg.stamp_s) * 1e3
         with lock:
-            latencies_ms.append(dt_ms)
+            current.append(dt_ms)
 
-    with RouterSession(lb), Node("bench-sub", lb.peer_config(), handle_signals=False) as node:
-        node.subscribe(K.FRAME, on_frame)
-        child = subprocess.Popen([sys.executable, __file__, "--role", "pub", "--endpoint", lb.endpoint,
-                                  "--namespace", lb.namespace, "--frames", str(args.frames),
-                                  "--rate-hz", str(args.rate_hz)])
-        try:
-            child.wait(timeout=60 + args.frames / args.rate_hz)
-        finally:
-            if child.poll() is None:
-                child.kill()
-    lat = np.array(latencies_ms[5:])  # the first frames include route set-up
+    def on_bare(sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()  # what a receiver needs before it can decode
+        attachment = sample.attachment
+        if attachment is None or not payload:
+            return
+        dt_ms = (time.time() - struct.unpack("<d", attachment.to_bytes())[0]) * 1e3
+        with lock:
+            current.append(dt_ms)
+
+    bare_key = K.full_key(lb.robot, K.FRAME)
+    with RouterSession(lb):
+        for _ in range(args.rounds):
+            for bare, sink in ((False, scout_ms), (True, bare_ms)):
+                with lock:
+                    current.clear()
+                # One receiving session per round, opened for it alone: the router never fans a frame out to the
+                # other method's subscriber.
+                if bare:
+                    with zenoh.open(lb.peer_config().zenoh_config()) as session:
+                        sub = session.declare_subscriber(bare_key, on_bare)
+                        _run_child(lb, frames=per_round, rate_hz=args.rate_hz, bare=True)
+                        sub.undeclare()
+                else:
+                    with Node("bench-sub", lb.peer_config(), handle_signals=False) as node:
+                        node.subscribe(K.FRAME, on_frame)
+                        _run_child(lb, frames=per_round, rate_hz=args.rate_hz, bare=False)
+                with lock:
+                    sink.extend(current[5:])  # the first frames of a round include route set-up
+    frames_received = len(scout_ms) + 5 * args.rounds
+    scout_p50, bare_p50 = _p(scout_ms, 50), _p(bare_ms, 50)
     result = {
         "frame_bytes": len(m.encode(make_frame(0))),
-        "frames_sent": args.frames,
-        "frames_received": len(latencies_ms),
+        "frames_sent": per_round * args.rounds,
+        "frames_received": frames_received,
         "rate_hz": args.rate_hz,
-        "latency_p50_ms": round(float(np.percentile(lat, 50)), 3),
-        "latency_p99_ms": round(float(np.percentile(lat, 99)), 3),
+        "latency_p50_ms": scout_p50,
+        "latency_p99_ms": _p(scout_ms, 99),
+        "bare_zenoh_p50_ms": bare_p50,
+        "bare_zenoh_p99_ms": _p(bare_ms, 99),
+        "ratio_to_bare_p50": round(scout_p50 / bare_p50, 3),
         "encode_p50_ms": round(float(np.median(enc)), 3),
         "decode_p50_ms": round(float(np.median(dec)), 3),
         "codec_p50_ms": round(float(np.median(codec)), 3),
         "codec_p99_ms": round(float(np.percentile(codec, 99)), 3),
     }
     print(f"640x480 RGB-D frame, {result['frame_bytes'] / 1e6:.2f} MB, {args.rate_hz:.0f} Hz, "
-          f"{result['frames_received']}/{args.frames} received")
-    print(f"publisher -> subscriber latency: p50 {result['latency_p50_ms']} ms, p99 {result['latency_p99_ms']} ms")
+          f"{frames_received}/{result['frames_sent']} received, {args.rounds} alternating rounds")
+    print(f"SCOUT publisher -> subscriber: p50 {scout_p50} ms, p99 {result['latency_p99_ms']} ms "
+          "(encode to decode)")
+    print(f"bare Zenoh, same bytes:        p50 {bare_p50} ms, p99 {result['bare_zenoh_p99_ms']} ms (put to callback)")
+    print(f"ratio SCOUT / bare (p50): {result['ratio_to_bare_p50']} (target <= 1.2)")
     print(f"encode + decode: p50 {result['codec_p50_ms']} ms (encode {result['encode_p50_ms']}, "
           f"decode {result['decode_p50_ms']}), p99 {result['codec_p99_ms']} ms")
     print(json.dumps(result))

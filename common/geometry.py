@@ -94,15 +94,20 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return pts @ T[:3, :3].T + T[:3, 3]
 
 
+_HOMOGENEOUS_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_I3 = np.eye(3)
+
+
 def is_rigid(T: np.ndarray, *, tol: float = 1e-3) -> bool:
     """True when ``T`` is a finite 4x4 rigid transform (orthonormal rotation, det +1)."""
-    T = np.asarray(T)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
         return False
-    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=tol):
+    # Plain max-abs tests: every frame is checked twice (encode and decode), and np.allclose costs ten times more.
+    if np.abs(T[3] - _HOMOGENEOUS_ROW).max() > tol:
         return False
     R = T[:3, :3]
-    return bool(np.allclose(R.T @ R, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1.0) < tol)
+    return bool(np.abs(R.T @ R - _I3).max() <= tol and abs(np.linalg.det(R) - 1.0) < tol)
 
 
 def camera_pose(*, x_m: float, y_m: float, yaw_rad: float, height_m: float, pitch_rad: float) -> np.ndarray:

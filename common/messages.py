@@ -168,13 +168,47 @@ def _to_wire(value: Any) -> Any:
     return value
 
 
+# Top-level arrays at least this large are joined into the payload as they are: ``packb`` would copy them into its
+# growing buffer and then into the bytes it returns (a 640x480 RGB-D frame: 0.8 ms instead of 0.2 ms).
+_JOIN_BIN_BYTES = 64 * 1024
+
+
+def _bin_header(nbytes: int) -> bytes:
+    """MessagePack's bin 8/16/32 header, the smallest that fits (as ``packb`` writes it)."""
+    if nbytes < 1 << 8:
+        return b"\xc4" + nbytes.to_bytes(1, "big")
+    if nbytes < 1 << 16:
+        return b"\xc5" + nbytes.to_bytes(2, "big")
+    return b"\xc6" + nbytes.to_bytes(4, "big")
+
+
+def _is_big_array(value: Any) -> bool:
+    return isinstance(value, dict) and isinstance(value.get("data"), memoryview) and \
+        value["data"].nbytes >= _JOIN_BIN_BYTES
+
+
 def encode(msg: Message) -> bytes:
-    """Serialise a message to MessagePack bytes (validating it first, so senders fail loudly)."""
+    """Serialise a message to MessagePack bytes (validating it first, so senders fail loudly).
+
+    The bytes are exactly ``msgpack.packb(wire, use_bin_type=True)``'s; large top-level arrays are copied once."""
     validate(msg)
     wire = _to_wire(msg)
     wire["schema"] = SCHEMA_VERSION
     wire["type"] = type(msg).TYPE
-    return msgpack.packb(wire, use_bin_type=True)
+    if not any(_is_big_array(v) for v in wire.values()):
+        return msgpack.packb(wire, use_bin_type=True)
+    packer = msgpack.Packer(use_bin_type=True)
+    chunks: list[bytes | memoryview] = [packer.pack_map_header(len(wire))]
+    for key, value in wire.items():
+        chunks.append(packer.pack(key))
+        if not _is_big_array(value):
+            chunks.append(packer.pack(value))
+            continue
+        chunks.append(packer.pack_map_header(len(value)))
+        for k, v in value.items():  # the array map's own key order: dtype, shape, data
+            chunks.append(packer.pack(k))
+            chunks.extend((_bin_header(v.nbytes), v) if k == "data" else (packer.pack(v),))
+    return b"".join(chunks)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -193,9 +227,15 @@ def _check_array(arr: np.ndarray, spec: ArraySpec, path: str) -> None:
     for axis, (got, want) in enumerate(zip(arr.shape, spec.shape, strict=True)):
         if want is not None and got != want:
             raise DecodeError(f"{path}: axis {axis} has size {got}, expected {want}")
-    if arr.dtype.kind == "f" and spec.finite and arr.size and not np.isfinite(arr).all():
+    check_finite = arr.dtype.kind == "f" and spec.finite
+    if not arr.size or arr.dtype.kind not in "fiu" or not (check_finite or spec.min_value is not None):
+        return
+    # Reductions rather than an elementwise mask (no temporary the size of a depth image): NaN propagates through
+    # min and max, and an infinity is an extreme.
+    lowest = arr.min()
+    if check_finite and not (np.isfinite(lowest) and np.isfinite(arr.max())):
         raise DecodeError(f"{path}: contains NaN or infinite values")
-    if spec.min_value is not None and arr.size and arr.dtype.kind in "fiu" and arr.min() < spec.min_value:
+    if spec.min_value is not None and lowest < spec.min_value:
         raise DecodeError(f"{path}: values below {spec.min_value}")
 
 

@@ -57,6 +57,30 @@ def test_golden_files_decode_and_reencode_byte_for_byte(path: Path) -> None:
     assert m.encode(m.decode(cls, raw)) == raw
 
 
+@pytest.mark.parametrize(("width", "height"), [(64, 48), (160, 120), (640, 480)])
+def test_encode_writes_the_bytes_msgpack_writes(width: int, height: int) -> None:
+    """Large arrays are joined into the payload without packb (one copy); the bytes must stay msgpack's own."""
+    frame = sample_messages(width=width, height=height)[K.FRAME]
+    wire = {f.name: getattr(frame, f.name) for f in dataclasses.fields(frame)}
+    reference = {k: ({"dtype": v.dtype.name, "shape": list(v.shape), "data": v.tobytes()}
+                     if isinstance(v, np.ndarray) else v) for k, v in wire.items()}
+    reference["intrinsics"] = dataclasses.asdict(frame.intrinsics)
+    reference.update(schema=m.SCHEMA_VERSION, type=m.Frame.TYPE)
+    payload = m.encode(frame)
+    assert payload == msgpack.packb(reference, use_bin_type=True)
+    assert_same(frame, m.decode(m.Frame, payload))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_depth_is_refused_at_any_position(bad: float) -> None:
+    frame = sample_messages(width=640, height=480)[K.FRAME]
+    for index in (0, 1234, frame.depth.size - 1):
+        depth = frame.depth.copy()
+        depth.flat[index] = bad
+        with pytest.raises(m.DecodeError, match="NaN or infinite"):
+            m.encode(dataclasses.replace(frame, depth=depth))
+
+
 def test_decoded_arrays_are_read_only_views() -> None:
     frame = m.decode(m.Frame, m.encode(SAMPLES[K.FRAME]))
     with pytest.raises(ValueError):

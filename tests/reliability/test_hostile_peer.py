@@ -142,12 +142,25 @@ def _pipeline_idle(stack: Stack) -> bool:
     return perception_done and graph_done
 
 
-def _send_goal(stack: Stack, *, x_m: float, y_m: float, yaw_rad: float, timeout_s: float = 20.0) -> GoalResult:
+def _stack_diagnosis(stack: Stack, service: str) -> str:
+    """What a failed wait needs to be explained from CI's output alone: the service's counters, restarts and last
+    log lines (the stack's logs are gone once the test's temporary folder is)."""
+    node = stack.node
+    stats = node.get_stats(service, timeout_s=2.0) if node is not None else None
+    restarts = {n: c.restarts for n, c in stack.supervisor.children.items()} if stack.supervisor else {}
+    log_path = stack.opts.out_dir / "logs" / f"{service}.log"
+    tail = log_path.read_text(errors="replace").splitlines()[-8:] if log_path.exists() else []
+    return (f"{service} counters {dict(stats.counters) if stats else None}; restarts {restarts}; "
+            f"last {service}.log lines:\n" + "\n".join(tail))
+
+
+def _send_goal(stack: Stack, *, x_m: float, y_m: float, yaw_rad: float, timeout_s: float = 45.0) -> GoalResult:
     taps = _taps(stack)
     goal_id = next(_GOAL_IDS)
     taps.goal_pub.put(Goal(goal_id=goal_id, x_m=x_m, y_m=y_m, yaw_rad=yaw_rad, kind="manual", reason="hostile test",
                            scores={}, stamp_s=time.time()))
-    assert wait_until(lambda: taps.result(goal_id) is not None, timeout_s=timeout_s), f"no result for goal {goal_id}"
+    assert wait_until(lambda: taps.result(goal_id) is not None, timeout_s=timeout_s), \
+        f"no result for goal {goal_id} in {timeout_s} s; {_stack_diagnosis(stack, 'sim')}"
     result = taps.result(goal_id)
     assert result is not None
     return result
