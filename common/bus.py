@@ -386,6 +386,17 @@ def check_declared_shapes(payload: bytes, limit: PayloadLimit) -> str | None:
     return None
 
 
+_PRIORITIES = {"interactive_high": zenoh.Priority.INTERACTIVE_HIGH, "data": zenoh.Priority.DATA,
+               "data_low": zenoh.Priority.DATA_LOW}
+
+
+def _qos(spec: K.KeySpec, *, block: bool | None = None) -> dict[str, Any]:
+    """Zenoh put options of a key: its congestion control (``block`` overrides the key's) and priority."""
+    blocking = spec.block if block is None else block
+    return {"congestion_control": zenoh.CongestionControl.BLOCK if blocking else zenoh.CongestionControl.DROP,
+            "priority": _PRIORITIES[spec.priority]}
+
+
 def _payload_bytes(payload: zenoh.ZBytes) -> bytes:
     """The one copy of a received payload into Python memory (a function, so that tests can count the copies)."""
     return payload.to_bytes()
@@ -613,12 +624,11 @@ class Node:
         return reply
 
     # -- pub/sub --------------------------------------------------------------------------------------------------
-    def publisher(self, rel: str, *, block: bool = False) -> TypedPublisher[Any]:
-        """Typed publisher on ``scout/<robot>/<rel>``. ``block=True`` for frames: big fragmented messages are lost
-        under the default DROP congestion control."""
+    def publisher(self, rel: str, *, block: bool | None = None) -> TypedPublisher[Any]:
+        """Typed publisher on ``scout/<robot>/<rel>`` with the key's QoS (``KeySpec.block`` and ``priority``);
+        ``block`` overrides the congestion control."""
         spec = K.KEYS[rel]
-        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-        pub = self.session.declare_publisher(self.key(rel), congestion_control=cc)
+        pub = self.session.declare_publisher(self.key(rel), **_qos(spec, block=block))
         self._entities.append(pub)
         return TypedPublisher(self, rel, spec.message, pub)
 
@@ -652,8 +662,11 @@ class Node:
         self._entities.append(self.session.declare_subscriber(self.key(rel_expr), on_sample))
 
     def put_raw(self, rel: str, payload: bytes) -> None:
-        """Publish already-encoded bytes on a robot-relative key (replay); blocks rather than drop big frames."""
-        self.session.put(self.key(rel), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        """Publish already-encoded bytes on a robot-relative key (replay) with the key's priority; blocks rather than
+        drop them."""
+        spec = K.KEYS.get(rel)
+        qos = _qos(spec, block=True) if spec is not None else {"congestion_control": zenoh.CongestionControl.BLOCK}
+        self.session.put(self.key(rel), payload, **qos)
         self.count(f"tx.{rel}")
 
     def subscribe_latest(self, rel: str) -> Mailbox[Any]:

@@ -27,7 +27,12 @@ class KeySpec:
     answers: type[m.Message] | None = None
     writer: str = ""  # the service that publishes it, or serves the queryable
     readers: tuple[str, ...] = ()  # who subscribes to it or queries it
-    block: bool = False  # congestion control BLOCK (frames, observations), else DROP
+    # Quality of service of its puts. ``block``: congestion control BLOCK (a full transmission queue waits) instead
+    # of DROP. ``priority``: Zenoh's priority queue ("interactive_high", "data" or "data_low"); each priority has its
+    # own queue on every link, so a backlog of frames can neither delay nor (under DROP) lose a control message.
+    # There is no order across priorities: a goal result can overtake its frame, and every reader allows for that.
+    block: bool = False
+    priority: str = "data"
     doc: str = ""
 
 
@@ -50,9 +55,10 @@ DIAG = "diag"
 
 KEYS: dict[str, KeySpec] = {
     FRAME: KeySpec(m.Frame, 64 * MiB, writer="sim", readers=("perception", "graph"), block=True,
-                   doc="one posed RGB-D frame per goal reached"),
+                   priority="data_low", doc="one posed RGB-D frame per goal reached"),
     GOAL_RESULT: KeySpec(m.GoalResult, 64 * 1024, writer="sim", readers=("planner", "perception", "graph"),
-                         doc="the outcome of every goal, published after its frame"),
+                         block=True, priority="interactive_high",
+                         doc="the outcome of every goal, published after its frame (it may arrive first)"),
     GROUND_TRUTH: KeySpec(m.GroundTruth, 4 * MiB, queryable=True, writer="sim", readers=("launcher", "perception"),
                           doc="the scene's objects and relations (evaluation; the simulated sensor)"),
     ROBOT: KeySpec(m.RobotDescription, 64 * 1024, queryable=True, writer="sim", readers=("planner",),
@@ -69,15 +75,20 @@ KEYS: dict[str, KeySpec] = {
                          doc="the current scene graph, on request"),
     GRAPH_QUERY: KeySpec(m.GraphQueryResult, 1 * MiB, queryable=True, request=m.GraphQuery, writer="graph",
                          readers=("any client",), doc="free-text lookup of nodes"),
-    GOAL: KeySpec(m.Goal, 64 * 1024, writer="planner", readers=("sim",), doc="the next viewpoint"),
+    GOAL: KeySpec(m.Goal, 64 * 1024, writer="planner", readers=("sim",), block=True, priority="interactive_high",
+                  doc="the next viewpoint"),
     MISSION_COMMAND: KeySpec(m.MissionCommand, 64 * 1024, answers=m.CommandReply, writer="launcher",
-                             readers=("planner",),
+                             readers=("planner",), block=True, priority="interactive_high",
                              doc="start or stop a mission (put, or query for the reply); served by the planner"),
     MISSION_COMMAND_REPLY: KeySpec(m.CommandReply, 64 * 1024, writer="planner", readers=("launcher",),
+                                   block=True, priority="interactive_high",
                                    doc="the planner's accept/reject of every command put on mission/command"),
-    MISSION_STATUS: KeySpec(m.MissionStatus, 1 * MiB, writer="planner", readers=("launcher",),
-                            doc="mission progress, every step and once at the end"),
+    MISSION_STATUS: KeySpec(m.MissionStatus, 1 * MiB, writer="planner", readers=("launcher",), block=True,
+                            priority="interactive_high", doc="mission progress, every step and once at the end"),
 }
+
+PRIORITIES = ("interactive_high", "data", "data_low")
+assert all(spec.priority in PRIORITIES for spec in KEYS.values())
 
 SERVICES = ("sim", "perception", "graph", "planner")
 

@@ -118,11 +118,12 @@ def keys_section() -> list[str]:
         elif spec.answers is not None:
             kind = "command"
             message = f"`{spec.message.TYPE}`; answer `{spec.answers.TYPE}`"
-            qos = "put: reliable, DROP; or query/reply"
+            qos = (f"put: reliable, {'BLOCK' if spec.block else 'DROP'}, priority {spec.priority}; "
+                   "or query/reply")
         else:
             kind = "pub/sub"
             message = f"`{spec.message.TYPE}`"
-            qos = f"reliable, {'BLOCK' if spec.block else 'DROP'}"
+            qos = f"reliable, {'BLOCK' if spec.block else 'DROP'}, priority {spec.priority}"
         rows.append(f"| `{key}` | {message} | {kind} | {spec.writer} -> {', '.join(spec.readers)} | {qos} | "
                     f"{spec.max_bytes} | {spec.doc} |")
     rows.append(f"| `{K.ALIVE}/<service>` | liveliness token (no payload) | liveliness | every service -> any | "
@@ -186,8 +187,13 @@ def render() -> str:
         "",
         "## Keys",
         "",
-        "QoS: every publication is reliable; `BLOCK` publishers (frames, observations) wait rather than drop under "
-        "congestion, `DROP` ones may lose a message when a link is congested. Queries use Zenoh's default target "
+        "QoS: every publication is reliable; `BLOCK` publishers wait rather than drop under congestion, `DROP` ones "
+        "(the scene graph updates: a planner that misses one asks `graph/state`) may lose a message when a link is "
+        "congested. Each Zenoh priority has its own queue on every link: control messages (goals, goal results, "
+        "commands, replies, status) go at `interactive_high`, observations at `data`, frames at `data_low`, so a "
+        "backlog of frames neither delays nor drops a control message. There is no order across priorities: a "
+        "goal result can arrive before the frame it names, and a client must allow for that. "
+        "Queries use Zenoh's default target "
         "and consolidation; a query with no queryable returns no reply at once, one not answered in time returns "
         "Zenoh's own error reply with the text `Timeout`.",
         "",

@@ -81,7 +81,8 @@ class _GoalServer:
             # Before anything is published: a frame id that went out is never handed out again after a restart.
             save_state(self.state_file, self.sim)
         if step.frame is not None:
-            self.frame_pub.put(step.frame)  # the frame goes first: a planner that sees the result can rely on it
+            # Frame first, though the result (a higher priority, common.keys) may overtake it: readers allow for that.
+            self.frame_pub.put(step.frame)
             self.node.count("frames")
         else:
             self.node.count("goals.unreachable")

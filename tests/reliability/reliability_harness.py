@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from common import keys as K
+from common.bus import BusConfig, Node
 from common.testing import wait_until
 from scout.stack import MissionRecord, Stack, StackOptions
 from services.sim.scenario import load_scenario
@@ -95,11 +97,21 @@ def kill(run: Run, service: str, sig: int = signal.SIGKILL) -> int:
 
 @contextmanager
 def tapped_stack(opts: StackOptions, make_taps: Callable[[Stack], Any]) -> Iterator[Stack]:
-    """A running stack with a test's taps (``stack.taps``: publishers and recorders on its bus), ready when its
-    services are alive and the taps' goal and command publishers have subscribers."""
+    """A running stack with a test's taps (``stack.taps``: publishers and recorders on its bus) and a second
+    session for everything a test injects (``stack.hostile``, a ``Node``), ready when its services are alive and
+    the taps' goal and command publishers and the hostile frame publisher have subscribers.
+
+    Injected traffic has its own session because a burst of frames fills the sending session's transmission queue,
+    and a goal or command sent right after it on the same session (DROP congestion control, as the planner's own)
+    could be dropped there: the test would then measure its own congestion, not the stack's."""
     with Stack(opts, on_event=lambda _m: None) as s:
-        s.taps = make_taps(s)  # type: ignore[attr-defined]
-        assert not s.wait_ready(timeout_s=60)
-        assert wait_until(lambda: s.taps.goal_pub.has_subscribers and s.taps.command_pub.has_subscribers,
-                          timeout_s=20)
-        yield s
+        assert s.node is not None and s.endpoint
+        bus = BusConfig(mode="peer", connect=[s.endpoint], robot=s.node.bus.robot, namespace=s.node.bus.namespace)
+        with Node("hostile-peer", bus, handle_signals=False) as hostile:
+            s.hostile = hostile  # type: ignore[attr-defined]
+            s.taps = make_taps(s)  # type: ignore[attr-defined]
+            frames = hostile.publisher(K.FRAME, block=True)
+            assert not s.wait_ready(timeout_s=60)
+            assert wait_until(lambda: s.taps.goal_pub.has_subscribers and s.taps.command_pub.has_subscribers
+                              and frames.has_subscribers, timeout_s=20)
+            yield s

@@ -21,6 +21,7 @@ import pytest
 from reliability_harness import rss_kib, stack_options, tapped_stack
 
 from common import keys as K
+from common.bus import Node
 from common.messages import (
     SCHEMA_VERSION,
     BasePose,
@@ -110,6 +111,11 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         yield s
 
 
+def _hostile(stack: Stack) -> Node:
+    """The second session that sends everything injected (reliability_harness.tapped_stack)."""
+    return stack.hostile  # type: ignore[attr-defined,no-any-return]
+
+
 def _taps(stack: Stack) -> Taps:
     return stack.taps  # type: ignore[attr-defined,no-any-return]
 
@@ -188,10 +194,10 @@ def test_repeated_high_frame_ids_do_not_poison_the_frame_cache(stack: Stack) -> 
     wire = _frame_wire()
     ids = [HIGH_FRAME_ID + i for i in range(16)]
     for frame_id in ids:  # slowly: each one is integrated before the next is sent
-        node.put_raw(K.FRAME, _pack({**wire, "frame_id": frame_id}))
+        _hostile(stack).put_raw(K.FRAME, _pack({**wire, "frame_id": frame_id}))
         assert wait_until(lambda f=frame_id: taps.updated(f), timeout_s=20), f"frame {frame_id} never integrated"
     for frame_id in ids:  # the same ids again, in a burst
-        node.put_raw(K.FRAME, _pack({**wire, "frame_id": frame_id}))
+        _hostile(stack).put_raw(K.FRAME, _pack({**wire, "frame_id": frame_id}))
     assert wait_until(lambda: _pipeline_idle(stack), timeout_s=30, period_s=0.3), "the pipeline never drained"
     graph_before = _counters(stack, "graph")
 
@@ -256,15 +262,15 @@ def test_out_of_range_ids_and_incomplete_commands_are_rejected_naming_the_field(
     ):
         commands[f"hostile-{name}"] = mutate(_start_wire(f"hostile-{name}"))
     for wire in commands.values():
-        node.put_raw(K.MISSION_COMMAND, _pack(wire))
+        _hostile(stack).put_raw(K.MISSION_COMMAND, _pack(wire))
     frame = _frame_wire()
     bad_frame_ids = [-5, -(2**63), 2**64 - 1]
     for frame_id in bad_frame_ids:
-        node.put_raw(K.FRAME, _pack({**frame, "frame_id": frame_id}))
+        _hostile(stack).put_raw(K.FRAME, _pack({**frame, "frame_id": frame_id}))
     goal = msgpack.unpackb(encode(Goal(goal_id=1, x_m=0.0, y_m=0.0, yaw_rad=0.0)), raw=False)
     bad_goal_ids = [-1, 2**64 - 1]
     for goal_id in bad_goal_ids:
-        node.put_raw(K.GOAL, _pack({**goal, "goal_id": goal_id}))
+        _hostile(stack).put_raw(K.GOAL, _pack({**goal, "goal_id": goal_id}))
 
     want = {("planner", K.MISSION_COMMAND): len(commands), ("graph", K.FRAME): len(bad_frame_ids),
             ("perception", K.FRAME): len(bad_frame_ids), ("sim", K.GOAL): len(bad_goal_ids)}
@@ -303,7 +309,7 @@ def test_frames_injected_during_a_mission_do_not_make_it_converge(stack: Stack) 
         # the graph before the first real one (which the sim has yet to render).
         if status.step == 0 and not injected:
             injected.append(HIGH_FRAME_ID + 100)
-            node.put_raw(K.FRAME, _pack({**wire, "frame_id": injected[0]}))
+            _hostile(stack).put_raw(K.FRAME, _pack({**wire, "frame_id": injected[0]}))
 
     record = run_mission(stack, method="scout", max_observations=4, seed=0, idle_timeout_s=60, on_status=inject)
     assert record.finished, [s.events for s in record.statuses]
@@ -402,7 +408,7 @@ def test_mission_continues_through_a_frame_flood(stack: Stack) -> None:
     def flood() -> None:
         t0 = time.monotonic()
         while not stop.is_set():
-            node.put_raw(K.FRAME, _pack({**wire, "frame_id": HIGH_FRAME_ID + 1000 + sent[0]}))
+            _hostile(stack).put_raw(K.FRAME, _pack({**wire, "frame_id": HIGH_FRAME_ID + 1000 + sent[0]}))
             sent[0] += 1
             stop.wait(max(0.0, t0 + sent[0] / FLOOD_HZ - time.monotonic()))  # pacing of the flood itself
 
@@ -466,16 +472,16 @@ def test_rejected_large_payloads_leave_memory_at_baseline(stack: Stack) -> None:
     # trim that follows the quiet second after it.
     warm = {svc: rejected(svc) for svc in services}
     start = trims()
-    node.put_raw(K.FRAME, _pack({**wire, "rgb": {**wire["rgb"], "data": bytes(50 << 20)}}))
-    node.put_raw(K.GOAL, bytes(10 << 20))
+    _hostile(stack).put_raw(K.FRAME, _pack({**wire, "rgb": {**wire["rgb"], "data": bytes(50 << 20)}}))
+    _hostile(stack).put_raw(K.GOAL, bytes(10 << 20))
     assert wait_until(lambda: all(rejected(s) > warm[s] for s in services), timeout_s=60, period_s=0.3)
     wait_until(lambda: trimmed_since(start), timeout_s=10, period_s=0.2)  # no trims before the fix: measure anyway
     baseline = _rss_mib(stack, services)
     before = {svc: _counters(stack, svc) for svc in services}
     sizes_mib = (10, 50, 100, 202)
     for mib in sizes_mib:  # a frame whose rgb data does not match its shape; the big ones also exceed the key limit
-        node.put_raw(K.FRAME, _pack({**wire, "rgb": {**wire["rgb"], "data": bytes(mib << 20)}}))
-    node.put_raw(K.GOAL, bytes(100 << 20))  # 100 MiB on a 64 KiB key
+        _hostile(stack).put_raw(K.FRAME, _pack({**wire, "rgb": {**wire["rgb"], "data": bytes(mib << 20)}}))
+    _hostile(stack).put_raw(K.GOAL, bytes(100 << 20))  # 100 MiB on a 64 KiB key
     want = {"perception": len(sizes_mib), "graph": len(sizes_mib), "sim": 1}
 
     def all_rejected() -> bool:
