@@ -386,8 +386,7 @@ def check_declared_shapes(payload: bytes, limit: PayloadLimit) -> str | None:
     return None
 
 
-_PRIORITIES = {"interactive_high": zenoh.Priority.INTERACTIVE_HIGH, "data": zenoh.Priority.DATA,
-               "data_low": zenoh.Priority.DATA_LOW}
+_PRIORITIES = {"interactive_high": zenoh.Priority.INTERACTIVE_HIGH, "data": zenoh.Priority.DATA}
 
 
 def _qos(spec: K.KeySpec, *, block: bool | None = None) -> dict[str, Any]:

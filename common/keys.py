@@ -28,8 +28,9 @@ class KeySpec:
     writer: str = ""  # the service that publishes it, or serves the queryable
     readers: tuple[str, ...] = ()  # who subscribes to it or queries it
     # Quality of service of its puts. ``block``: congestion control BLOCK (a full transmission queue waits) instead
-    # of DROP. ``priority``: Zenoh's priority queue ("interactive_high", "data" or "data_low"); each priority has its
+    # of DROP. ``priority``: Zenoh's priority queue ("interactive_high" or "data"); each priority has its
     # own queue on every link, so a backlog of frames can neither delay nor (under DROP) lose a control message.
+    # Frames and observations keep the default "data" (every priority queue holds 2 batches in Zenoh 1.x).
     # There is no order across priorities: a goal result can overtake its frame, and every reader allows for that.
     block: bool = False
     priority: str = "data"
@@ -55,7 +56,7 @@ DIAG = "diag"
 
 KEYS: dict[str, KeySpec] = {
     FRAME: KeySpec(m.Frame, 64 * MiB, writer="sim", readers=("perception", "graph"), block=True,
-                   priority="data_low", doc="one posed RGB-D frame per goal reached"),
+                   doc="one posed RGB-D frame per goal reached"),
     GOAL_RESULT: KeySpec(m.GoalResult, 64 * 1024, writer="sim", readers=("planner", "perception", "graph"),
                          block=True, priority="interactive_high",
                          doc="the outcome of every goal, published after its frame (it may arrive first)"),
@@ -87,7 +88,7 @@ KEYS: dict[str, KeySpec] = {
                             priority="interactive_high", doc="mission progress, every step and once at the end"),
 }
 
-PRIORITIES = ("interactive_high", "data", "data_low")
+PRIORITIES = ("interactive_high", "data")
 assert all(spec.priority in PRIORITIES for spec in KEYS.values())
 
 SERVICES = ("sim", "perception", "graph", "planner")

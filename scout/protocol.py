@@ -190,7 +190,7 @@ def render() -> str:
         "QoS: every publication is reliable; `BLOCK` publishers wait rather than drop under congestion, `DROP` ones "
         "(the scene graph updates: a planner that misses one asks `graph/state`) may lose a message when a link is "
         "congested. Each Zenoh priority has its own queue on every link: control messages (goals, goal results, "
-        "commands, replies, status) go at `interactive_high`, observations at `data`, frames at `data_low`, so a "
+        "commands, replies, status) go at `interactive_high`, frames, observations and graph updates at `data`, so a "
         "backlog of frames neither delays nor drops a control message. There is no order across priorities: a "
         "goal result can arrive before the frame it names, and a client must allow for that. "
         "Queries use Zenoh's default target "

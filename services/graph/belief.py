@@ -60,6 +60,18 @@ def dirichlet_alpha(*, n_labels: int, prior_total: float, evidence_per_view: flo
     return prior_total / n_labels + evidence_per_view * np.asarray(weighted_q, np.float64)
 
 
+def log_pool(weighted_log_q: np.ndarray, total_weight: float) -> np.ndarray:
+    """The views' weighted geometric mean, normalised: exp(Σ_f w_f log q_f / Σ_f w_f) / Z (the logarithmic opinion
+    pool); uniform when no view carries weight. A label one view rules out stays low, as in the paper's product,
+    but repeated views of one error count once more only as far as they are new."""
+    n = len(weighted_log_q)
+    if total_weight <= 0:
+        return np.full(n, 1.0 / n)
+    z = np.asarray(weighted_log_q, np.float64) / total_weight
+    e = np.exp(z - float(np.max(z)))
+    return e / e.sum()
+
+
 def label_probability(alpha: np.ndarray, *, samples: int, seed: int) -> np.ndarray:
     """P(c is the object's label) = P(c = argmax_c' π(c')), π ~ Dir(α), by ``samples`` seeded draws (Gamma
     variates normalised); smoothed by one pseudo-draw spread over the labels so that no label is exactly 0. Unlike

@@ -178,10 +178,13 @@ class ObjectNode:
     n_detections: int
     log_belief: np.ndarray  # log p_i^t over the vocabulary (the paper's product, or log of the Dirichlet mean)
     # per-frame label evidence, oldest first (the view history H_i: camera positions), at most max_views_per_node;
-    # older frames are folded into ``folded_log_q`` (sum of log q) and ``folded_weighted_q`` (sum of w q)
+    # older frames are folded into ``folded_log_q`` (sum of log q), ``folded_weighted_q`` (sum of w q),
+    # ``folded_weighted_log_q`` (sum of w log q) and ``folded_weight`` (sum of w)
     evidence: list[FrameEvidence] = field(default_factory=list)
     folded_log_q: np.ndarray | None = None
     folded_weighted_q: np.ndarray | None = None
+    folded_weighted_log_q: np.ndarray | None = None
+    folded_weight: float = 0.0
     existence_log_odds: float = 0.0
     first_frame_id: int = -1
     last_frame_id: int = -1
@@ -215,11 +218,11 @@ class ObjectNode:
         return np.array([math.atan2(e.camera_y_m - c[1], e.camera_x_m - c[0]) for e in self.evidence],
                         dtype=np.float64)
 
-    def evidence_entropy(self) -> float:
-        """Entropy of what the node's views say: the weighted mean of their q (the belief's entropy when no view
-        carries weight)."""
+    def evidence_entropy(self, pool: str = "linear") -> float:
+        """Entropy of what the node's views say: their ``pool``ed q (the belief's entropy when no view carries
+        weight)."""
         n = len(self.log_belief)
-        wq = self.weighted_q(n)
+        wq = self.weighted_q(n, pool)
         if (self.folded_log_q is None and not self.evidence) or wq.sum() <= 0:
             return self.entropy
         return shannon_entropy(wq / wq.sum())
@@ -229,8 +232,16 @@ class ObjectNode:
         """P(real) from the existence log-odds."""
         return ex.probability(self.existence_log_odds)
 
-    def weighted_q(self, n_labels: int) -> np.ndarray:
-        """Σ_f w_f q_f over every frame (kept and folded)."""
+    def weighted_q(self, n_labels: int, pool: str = "linear") -> np.ndarray:
+        """The views' evidence over every frame (kept and folded): Σ_f w_f q_f (``linear``), or
+        (Σ_f w_f) · ``belief.log_pool`` (``log``)."""
+        if pool == "log":
+            total_log = np.zeros(n_labels) if self.folded_weighted_log_q is None else self.folded_weighted_log_q.copy()
+            weight = self.folded_weight
+            for e in self.evidence:
+                total_log += e.weight * e.log_q
+                weight += e.weight
+            return weight * bel.log_pool(total_log, weight)
         total = np.zeros(n_labels) if self.folded_weighted_q is None else self.folded_weighted_q.copy()
         for e in self.evidence:
             total += e.weight * np.exp(e.log_q)
@@ -240,7 +251,8 @@ class ObjectNode:
         """Dirichlet concentrations α_i (services/graph/belief.py)."""
         n = len(self.log_belief)
         return bel.dirichlet_alpha(n_labels=n, prior_total=p.prior_concentration,
-                                   evidence_per_view=p.evidence_per_view, weighted_q=self.weighted_q(n))
+                                   evidence_per_view=p.evidence_per_view,
+                                   weighted_q=self.weighted_q(n, p.label_pool))
 
     def voxel_counts(self, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Sorted unique voxel keys of the support points at ``voxel_m`` and the number of points in each.
@@ -452,6 +464,10 @@ class Psgg:
                 [e.log_q for e in old], axis=0)
             node.folded_weighted_q = (np.zeros(n) if node.folded_weighted_q is None else node.folded_weighted_q) + \
                 np.sum([e.weight * np.exp(e.log_q) for e in old], axis=0)
+            node.folded_weighted_log_q = (np.zeros(n) if node.folded_weighted_log_q is None
+                                          else node.folded_weighted_log_q) + np.sum([e.weight * e.log_q for e in old],
+                                                                                    axis=0)
+            node.folded_weight += float(sum(e.weight for e in old))
         self.refresh_belief(node)
 
     def refresh_belief(self, node: ObjectNode) -> None:
@@ -606,9 +622,10 @@ class Psgg:
         keep.n_detections += drop.n_detections
         # one history of frames: a frame both nodes hold (two hypotheses from one image) is averaged, not counted twice
         keep.evidence = bel.merge_histories(keep.evidence, drop.evidence)
-        for name in ("folded_log_q", "folded_weighted_q"):
+        for name in ("folded_log_q", "folded_weighted_q", "folded_weighted_log_q"):
             a, b = getattr(keep, name), getattr(drop, name)
             setattr(keep, name, b if a is None else a if b is None else a + b)
+        keep.folded_weight += drop.folded_weight
         keep.existence_log_odds = max(keep.existence_log_odds, drop.existence_log_odds)
         self._fold_and_refresh(keep)
         keep.last_frame_id = max(keep.last_frame_id, drop.last_frame_id)

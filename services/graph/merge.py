@@ -39,7 +39,7 @@ def fragment_entropy(node: ObjectNode, p: PsggParams) -> float:
     """How little a node's own evidence names a label: its belief's entropy with the paper's belief; with the
     Dirichlet belief the entropy of what its views say (``ObjectNode.evidence_entropy``), since the published label
     probability stays flat until several views agree (a test on it would call every new node a fragment)."""
-    return node.entropy if p.belief == "paper" else node.evidence_entropy()
+    return node.entropy if p.belief == "paper" else node.evidence_entropy(p.label_pool)
 
 
 def point_overlap(a: ObjectNode, b: ObjectNode, p: PsggParams) -> float:

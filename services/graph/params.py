@@ -61,6 +61,9 @@ class PsggParams:
     # NLL of the true label under P(c is the label) over 1-6 embedded views per object, 616 cases on 10 scenes with
     # issue 14's perception: 1.442 at 3, 1.462 at 2, 1.529 at 1; docs/data/fit_sensor_train.txt)
     evidence_per_view: float = 3.0
+    # how the views' q are pooled into α: "linear" (Σ w q: their mean) or "log" (Σ w times their weighted geometric
+    # mean, belief.log_pool)
+    label_pool: str = "linear"
     novelty_theta_star_rad: float = math.pi / 4  # the paper's theta*: a view this far in bearing is new
     novelty_distance_scale: float = math.log(2.0)  # ... and so is one at twice (or half) the range
     label_samples: int = 512  # Dirichlet draws behind the published P(c is the label) (seeded by node id)
@@ -150,6 +153,8 @@ class PsggParams:
         _check_range(self, ("association_threshold", "merge_min_vis_cos", "merge_min_text_cos"), -1.0, 1.0)
         if self.belief not in ("paper", "dirichlet"):
             raise ValueError(f"belief must be 'paper' or 'dirichlet', got {self.belief!r}")
+        if self.label_pool not in ("linear", "log"):
+            raise ValueError(f"label_pool must be 'linear' or 'log', got {self.label_pool!r}")
         _check_positive(self, ("prior_concentration", "evidence_per_view", "novelty_theta_star_rad",
                                "novelty_distance_scale", "existence_hit", "existence_clamp",
                                "existence_max_range_m"))

@@ -70,6 +70,8 @@ def dump_state(core: Psgg, *, version: int, stamp_s: float) -> bytes:
         },
         "folded_log_q": None if n.folded_log_q is None else _arr(n.folded_log_q),
         "folded_weighted_q": None if n.folded_weighted_q is None else _arr(n.folded_weighted_q),
+        "folded_weighted_log_q": None if n.folded_weighted_log_q is None else _arr(n.folded_weighted_log_q),
+        "folded_weight": float(n.folded_weight),
     } for n in sorted(core.nodes.values(), key=lambda n: n.node_id)]
     doc = {
         "header": {"format": FORMAT, "version": FORMAT_VERSION},
@@ -118,6 +120,11 @@ def load_state(data: bytes, params: PsggParams, *, source: str = "graph state") 
                 folded_log_q=None if rec["folded_log_q"] is None else _unarr(rec["folded_log_q"], where),
                 folded_weighted_q=None if rec["folded_weighted_q"] is None else _unarr(rec["folded_weighted_q"],
                                                                                         where),
+                # Absent from states written before the log pool: their folded frames (beyond max_views_per_node)
+                # then count in the linear pool only.
+                folded_weighted_log_q=None if rec.get("folded_weighted_log_q") is None else _unarr(
+                    rec["folded_weighted_log_q"], where),
+                folded_weight=float(rec.get("folded_weight", 0.0)),
                 existence_log_odds=float(rec["existence_log_odds"]),
                 first_frame_id=int(rec["first_frame_id"]), last_frame_id=int(rec["last_frame_id"]),
             )

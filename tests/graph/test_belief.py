@@ -9,7 +9,7 @@ import pytest
 
 from common.dirichlet import entropy_split, epistemic_gain, expected_epistemic
 from common.geometry import PinholeIntrinsics, camera_pose
-from services.graph.belief import label_probability, view_novelty
+from services.graph.belief import label_probability, log_pool, view_novelty
 from services.graph.core import CameraView, Psgg, Vocab
 from services.graph.params import PsggParams
 from services.graph.synthetic import box_surface, observation, unit
@@ -63,6 +63,29 @@ def test_label_probability_concentrates_on_agreeing_evidence_only() -> None:
     split = label_probability(np.array([30.0, 30.0, 1.0]), samples=2000, seed=0)
     assert agreeing[0] > 0.99
     assert 0.4 < split[0] < 0.6 and 0.4 < split[1] < 0.6
+
+
+def test_log_pool_lets_one_view_rule_a_label_out_where_the_mean_does_not() -> None:
+    q1, q2 = np.array([0.9, 0.1, 1e-6]), np.array([1e-6, 0.5, 0.5])  # view 2 rules out label 0, view 1 label 2
+    mean = (q1 + q2) / 2.0
+    geo = log_pool(np.log(q1) + np.log(q2), 2.0)
+    assert int(np.argmax(mean)) == 0  # the mean follows the confident view
+    expected = np.sqrt(q1 * q2) / np.sqrt(q1 * q2).sum()  # hand-written geometric mean
+    np.testing.assert_allclose(geo, expected, rtol=1e-9)
+    assert int(np.argmax(geo)) == 1  # the one label no view rules out
+    np.testing.assert_allclose(log_pool(3.0 * np.log(q1), 3.0), q1 / q1.sum(), rtol=1e-9)  # one view, any weight
+    np.testing.assert_allclose(log_pool(np.zeros(3), 0.0), np.full(3, 1 / 3))  # no weight: uniform
+
+
+def test_log_pool_counts_repeated_views_once_as_well() -> None:
+    g = Psgg(PsggParams(belief="dirichlet", label_pool="log", tau=5.0), vocab3())
+    once = Psgg(PsggParams(belief="dirichlet", label_pool="log", tau=5.0), vocab3())
+    for k in range(6):  # the same pose every time: novelty 0 after the first view
+        g.integrate([observation(MUG, WRONG, unit([1, 0, 0]))], frame_id=k, camera_xy=(0.25, -1.5))
+    once.integrate([observation(MUG, WRONG, unit([1, 0, 0]))], frame_id=0, camera_xy=(0.25, -1.5))
+    (node,), (single,) = g.nodes.values(), once.nodes.values()
+    np.testing.assert_allclose(node.weighted_q(3, "log"), single.weighted_q(3, "log"), atol=1e-9)
+    assert node.entropy > 0.5
 
 
 MUG = box_surface((0.2, 0.1, 0.4), (0.3, 0.2, 0.5))
