@@ -26,6 +26,9 @@ class SimConfig:
     map_file: str | None = None  # ROS map_server YAML to serve instead of the map computed from the world
     map_resolution_m: float = 0.05
     state_dir: str = ""  # where the robot pose and frame counter are kept, so that a restarted sim resumes there
+    # Seconds every goal takes before the sim moves the base and renders: a stand-in for a real base's driving
+    # (benchmarks pace a fleet with it, bench/fleet.py). 0 = teleport at once, as in the paper's simulation.
+    drive_time_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.renderer not in ("auto", "egl", "tiny"):
@@ -38,6 +41,8 @@ class SimConfig:
             raise ValueError("tolerance_xy_m and tolerance_yaw_rad must be >= 0")
         if self.tolerance_yaw_rad > math.pi:
             raise ValueError(f"tolerance_yaw_rad must be <= pi, got {self.tolerance_yaw_rad}")
+        if not 0.0 <= self.drive_time_s <= 600.0:  # also refuses NaN
+            raise ValueError(f"drive_time_s must be within [0, 600], got {self.drive_time_s}")
         if not self.map_resolution_m > 0:
             raise ValueError(f"map_resolution_m must be positive, got {self.map_resolution_m}")
         if not self.scenario.strip():

@@ -57,9 +57,10 @@ class _GoalServer:
     thread that created it, and rendering from another thread crashes the process (SIGSEGV with Mesa llvmpipe)."""
 
     def __init__(self, node: Node, sim: Simulator, box: Mailbox, frame_pub, result_pub,  # type: ignore[no-untyped-def]
-                 state_file: Path | None = None) -> None:
+                 state_file: Path | None = None, drive_time_s: float = 0.0) -> None:
         self.node, self.sim, self.box, self.frame_pub, self.result_pub = node, sim, box, frame_pub, result_pub
         self.state_file = state_file
+        self.drive_time_s = drive_time_s
         self.dropped_seen = 0
 
     def __call__(self) -> None:
@@ -69,6 +70,10 @@ class _GoalServer:
             log.warning("goals superseded before handling", extra=kv(count=self.box.dropped - self.dropped_seen))
             self.dropped_seen = self.box.dropped
         if goal is None:
+            return
+        # The base "drives" before it arrives: the frame is rendered (and stamped) after the wait. Waiting on the
+        # stop event keeps a SIGTERM during the drive prompt; the goal is then dropped with the process.
+        if self.drive_time_s > 0 and self.node.stopping.wait(self.drive_time_s):
             return
         try:
             step = self.sim.handle_goal(goal)
@@ -144,8 +149,8 @@ def run(cfg: SimConfig) -> None:
             node.queryable(K.GROUND_TRUTH, lambda _req: ground_truth)
             node.queryable(K.ROBOT, lambda _req: robot)
             box = node.subscribe_latest(K.GOAL)
-            log.info("sim ready", extra=kv(renderer=world.renderer_name))
-            serve_goal = _GoalServer(node, sim, box, frame_pub, result_pub, state_file)
+            log.info("sim ready", extra=kv(renderer=world.renderer_name, drive_time_s=cfg.drive_time_s))
+            serve_goal = _GoalServer(node, sim, box, frame_pub, result_pub, state_file, drive_time_s=cfg.drive_time_s)
             # After a burst (an oversized payload on a goal key) the freed receive buffers go back to the OS.
             trimmer = node_trimmer(node)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -118,3 +119,27 @@ def test_a_start_pose_inside_an_obstacle_of_the_map_exits_2(bus: LoopbackBus, tm
     text = proc.log_text()
     assert "robot: start: the start pose (0.00, -0.60) is inside an obstacle on the map" in text
     assert f"(map file {tmp_path / 'm.yaml'})" in text
+
+
+def test_drive_time_delays_every_frame_and_a_stop_during_the_drive_is_prompt(bus: LoopbackBus, client: Node) -> None:
+    env = {**bus.env(), "SCOUT_SCENARIO": "simple", "SCOUT_RENDERER": "tiny", "SCOUT_WIDTH": "160",
+           "SCOUT_HEIGHT": "120", "SCOUT_DRIVE_TIME_S": "3"}
+    proc = start_service("services.sim", env=env)
+    try:
+        assert proc.wait_for_log("sim ready", timeout_s=60), proc.log_text()
+        results: list[GoalResult] = []
+        client.subscribe(K.GOAL_RESULT, results.append)
+        assert not client.wait_for_services(["sim"], timeout_s=10)
+        pub = client.publisher(K.GOAL)
+        goal = Goal(goal_id=1, x_m=0.3, y_m=0.4, yaw_rad=1.5707963, stamp_s=time.time())
+        pub.put(goal)
+        assert wait_until(lambda: bool(results), timeout_s=20), proc.log_text()
+        assert results[0].reached and results[0].stamp_s - goal.stamp_s >= 3.0
+        # A stop while the base "drives" ends the process at once, not after the rest of the drive (2.7 s).
+        pub.put(Goal(goal_id=2, x_m=0.0, y_m=-0.6, yaw_rad=0.0))
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        code = proc.stop()
+        assert code == 0 and time.monotonic() - t0 < 2.5, proc.log_text()
+    finally:
+        proc.stop()
