@@ -150,7 +150,8 @@ def _stack_options(args: argparse.Namespace, out_dir: Path, *, scene_name: str =
         env.setdefault("perception", {})["SCOUT_SENSOR_ERRORS"] = args.sensor_errors
     return StackOptions(scenario_path=scenario_path, vocabulary=vocabulary, perception=args.perception,
                         seed=args.seed, robot=args.robot, namespace=args.namespace, port=args.port,
-                        connect=args.connect, out_dir=out_dir, log_level=args.log_level, extra_env=env,
+                        connect=args.connect, router=getattr(args, "router", ""), out_dir=out_dir,
+                        log_level=args.log_level, extra_env=env,
                         scene_name=scene_name, keep_state=bool(getattr(args, "keep_state", False)),
                         resume_from=resume_from)
 
@@ -600,7 +601,11 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--namespace", default="", help="Zenoh namespace (isolates parallel runs)")
         sp.add_argument("--port", type=int, default=DEFAULT_PORT,
                         help="loopback port of the hub (0 = any free; default %(default)s)")
-        sp.add_argument("--connect", default="", help="use services already running behind this endpoint")
+        where = sp.add_mutually_exclusive_group()
+        where.add_argument("--connect", default="", help="use services already running behind this endpoint")
+        where.add_argument("--router", default="",
+                           help="start the services as clients of the router running at this endpoint (shared by "
+                                "several robots, each with its own --robot) instead of a hub of the launcher's own")
         sp.add_argument("--out", default="", help=f"output folder (default {out_default})")
         sp.add_argument("--start-timeout", type=_positive_float, default=180.0,
                         help="seconds to wait for the services (default %(default)s)")

@@ -1,8 +1,10 @@
 """The running system as the launcher sees it: a hub session, the four service processes, and one mission.
 
 ``Stack`` either starts every service on this machine (the launcher's own session is the router they connect to,
-over loopback, multicast scouting off) or joins services that already run elsewhere (``connect=...``, as under
-``docker compose up``). ``run_mission`` starts a mission on the planner and follows its status stream.
+over loopback, multicast scouting off), starts them as clients of a router that already runs (``router=...``: a
+``deploy/router.py`` or zenohd process that several robots share, each under its own ``robot`` name), or joins
+services that already run elsewhere (``connect=...``, as under ``docker compose up``). ``run_mission`` starts a
+mission on the planner and follows its status stream.
 
 The services it starts keep their state (for a restart after a crash) in a folder of this run only
 (``scout.runstate``): fresh every time, removed on exit unless ``keep_state``, seeded from a kept folder only when
@@ -66,6 +68,9 @@ class StackOptions:
     namespace: str = ""
     port: int = 0  # 0 = pick a free port on 127.0.0.1
     connect: str = ""  # join running services at this endpoint instead of starting them
+    # Start the services, but as clients of the router at this endpoint (shared with other robots) instead of a hub
+    # of the launcher's own; the launcher is a client there too. Excludes ``connect``; ``port`` is then unused.
+    router: str = ""
     out_dir: Path = Path("out")
     log_level: str = "INFO"
     publish_segmentation: bool = False
@@ -81,6 +86,9 @@ class StackOptions:
     def __post_init__(self) -> None:
         if self.perception not in ("embedded", "simulated", "openvocab"):
             raise ValueError(f"perception must be embedded, simulated or openvocab, got {self.perception!r}")
+        if self.connect and self.router:
+            raise ValueError("connect (join running services) and router (start services on a running router) "
+                             "exclude each other")
         if not self.scene_name:
             self.scene_name = Path(self.scenario_path).stem
 
@@ -148,9 +156,10 @@ class Stack:
     def __enter__(self) -> Stack:
         o = self.opts
         o.out_dir.mkdir(parents=True, exist_ok=True)
-        if o.connect:
-            # Joining a deployed system: credentials and certificates come from SCOUT_BUS__* like any service's.
-            bus = load_config(LauncherConfig, overrides={"bus": {"mode": "client", "connect": [o.connect],
+        if o.connect or o.router:
+            # Joining a deployed system or router: credentials and certificates come from SCOUT_BUS__* like any
+            # service's.
+            bus = load_config(LauncherConfig, overrides={"bus": {"mode": "client", "connect": [o.connect or o.router],
                                                                  "robot": o.robot, "namespace": o.namespace}}).bus
         else:
             endpoint = f"tcp/127.0.0.1:{o.port or free_port()}"
@@ -158,13 +167,18 @@ class Stack:
         self.node = Node("launcher", bus, handle_signals=self.handle_signals)
         self.node.open()
         if not o.connect:
-            self.endpoint = bus.listen[0]
             ns = f" --namespace {o.namespace}" if o.namespace else ""
-            self.on_event(f"hub listening on {self.endpoint} (other tools: --connect {self.endpoint}{ns})")
+            if o.router:
+                self.endpoint = o.router
+                self.on_event(f"services of {o.robot} join the router at {self.endpoint} "
+                              f"(other tools: --connect {self.endpoint} --robot {o.robot}{ns})")
+            else:
+                self.endpoint = bus.listen[0]
+                self.on_event(f"hub listening on {self.endpoint} (other tools: --connect {self.endpoint}{ns})")
             (o.out_dir / ENDPOINT_FILE).write_text(self.endpoint + "\n")
             try:
                 self.state_dir = self._prepare_state_dir()
-                self.supervisor = Supervisor(self._service_specs(bus.listen[0], self.state_dir),
+                self.supervisor = Supervisor(self._service_specs(self.endpoint, self.state_dir),
                                              log_dir=o.out_dir / "logs", on_event=self.on_event)
                 self.supervisor.start()
             except BaseException:

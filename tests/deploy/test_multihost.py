@@ -93,3 +93,41 @@ def test_two_robots_on_one_router_never_see_each_other(plain_router: Any, tmp_pa
         assert kit.run_tool([str(kit.HEALTHCHECK), "planner"], env=kit.bus_env(ep, robot="robot0")).returncode == 1
     finally:
         _stop_all(procs)
+
+
+def test_stacks_of_two_robots_start_their_services_on_one_running_router(plain_router: Any, tmp_path: Path) -> None:
+    """``StackOptions.router`` (``scout run --router``): the launcher starts its services as clients of a router that
+    already runs instead of a hub of its own; two robots share it and see only their own services."""
+    from scout.cli import _scenario
+    from scout.stack import ENDPOINT_FILE, Stack, StackOptions
+
+    ep = plain_router.endpoint
+    scenario_path, vocabulary = _scenario("simple")
+    sim_env = {"SCOUT_RENDERER": "tiny", "SCOUT_WIDTH": "160", "SCOUT_HEIGHT": "120"}
+    opts = [StackOptions(scenario_path=scenario_path, vocabulary=vocabulary, perception="simulated", robot=robot,
+                         router=ep, out_dir=tmp_path / robot, log_level="WARNING", services=("sim",),
+                         extra_env={"sim": sim_env}) for robot in ("fleet-a", "fleet-b")]
+    with Stack(opts[0], handle_signals=False) as a, Stack(opts[1], handle_signals=False) as b:
+        assert a.node is not None and b.node is not None
+        assert not a.wait_ready(timeout_s=60) and not b.wait_ready(timeout_s=60)
+        for stack in (a, b):
+            assert stack.endpoint == ep and stack.node.bus.mode == "client" and not stack.node.bus.listen
+            assert (stack.opts.out_dir / ENDPOINT_FILE).read_text().strip() == ep
+            assert stack.node.alive_services() == {"sim", "launcher"}  # its own robot's only
+            assert isinstance(stack.node.get(K.OCCUPANCY, timeout_s=10), OccupancyMap)
+    # Stopping the stacks leaves the shared router running (the fixture checks its clean exit afterwards).
+    assert plain_router.proc.alive()
+
+
+def test_router_and_connect_exclude_each_other() -> None:
+    import pytest
+
+    from scout.cli import _scenario, build_parser
+    from scout.stack import StackOptions
+
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--router", "tcp/127.0.0.1:7447", "--connect", "tcp/127.0.0.1:7448"])
+    scenario_path, vocabulary = _scenario("simple")
+    with pytest.raises(ValueError, match="exclude each other"):
+        StackOptions(scenario_path=scenario_path, vocabulary=vocabulary, router="tcp/127.0.0.1:1",
+                     connect="tcp/127.0.0.1:2")
