@@ -24,6 +24,8 @@ Figures, per robot count:
   mission phase (a fraction of one core), and per step of the fleet.
 - **RSS**: each service process's peak resident set size (/proc/<pid>/status VmRSS, sampled every 0.5 s) during
   the missions, mean over the robots (and the largest), MiB.
+- **CPU per step**: each service's CPU seconds during the missions over the fleet's steps, ms (what a step costs,
+  whatever else the machine runs: flat across robot counts means the bus adds no per-step work as the fleet grows).
 - **CPU context**: the machine's busy cores during the missions (/proc/stat) and how much of it was not this
   bench's processes (other work on the machine: the latencies are then upper bounds).
 
@@ -40,7 +42,7 @@ services through their Stack's supervisor) is stopped on exit, on an error and o
 about 6-8 minutes on 2 cores.
 
     .venv/bin/python bench/fleet.py [--robots 1,2,4,8] [--observations 6] [--drive-time-s 4] [--scenario simple]
-                                    [--mesh-robots 4] [--no-unpaced] [--out out/bench-fleet]
+                                    [--mesh-robots 2] [--no-unpaced] [--out out/bench-fleet]
 
 Prints a table and ends with one JSON line (``paced``/``unpaced``: robot count -> figures; ``mesh``).
 """
@@ -276,6 +278,7 @@ def run_fleet(plans: list[RobotPlan], routers: list[Router], *, args: argparse.N
         threads = [threading.Thread(target=mission, args=(s, p.start_delay_s, args.seed + i), daemon=True,
                                     name=f"mission-{p.name}")
                    for i, (s, p) in enumerate(zip(stacks, plans, strict=True))]
+        service_cpu0 = {key: cpu_s(pid) for key, pid in pids.items()}
         router_cpu0 = [cpu_s(r.pid) for r in routers]
         ours = [*pids.values(), *(r.pid for r in routers if r.pid), os.getpid()]
         ours_cpu0 = sum(c for p in ours if (c := cpu_s(p)) is not None)
@@ -290,6 +293,7 @@ def run_fleet(plans: list[RobotPlan], routers: list[Router], *, args: argparse.N
             t.join(timeout=max(0.0, mission_deadline - time.monotonic()))
         timed_out = any(t.is_alive() for t in threads)
         wall_s = time.monotonic() - t0
+        service_cpu1 = {key: cpu_s(pid) for key, pid in pids.items()}
         router_cpu1 = [cpu_s(r.pid) for r in routers]
         ours_cpu1 = sum(c for p in ours if (c := cpu_s(p)) is not None)
         busy1, total1 = machine_busy_s()
@@ -323,6 +327,14 @@ def run_fleet(plans: list[RobotPlan], routers: list[Router], *, args: argparse.N
         values = [v for (robot, name), v in sampler.peak_rss_mib.items() if name == svc]
         if values:
             rss[svc] = {"mean": round(float(np.mean(values)), 1), "max": round(max(values), 1)}
+    # CPU per step (service CPU seconds over the fleet's steps): what the work costs, whatever else the machine
+    # runs; flat across robot counts = the bus adds no per-step work as the fleet grows.
+    cpu_ms_per_step: dict[str, float] = {}
+    for svc in K.SERVICES:
+        used = [b - a for (robot, name), a in service_cpu0.items() if name == svc
+                and a is not None and (b := service_cpu1.get((robot, name))) is not None]
+        if used and steps:
+            cpu_ms_per_step[svc] = round(1e3 * sum(used) / steps, 1)
     result: dict[str, Any] = {
         "robots": len(plans), "observations_cap": observations, "drive_time_s": drive_time_s,
         "missions_finished": finished, "steps": steps, "samples": len(frame_ms), "skipped": skipped,
@@ -332,7 +344,7 @@ def run_fleet(plans: list[RobotPlan], routers: list[Router], *, args: argparse.N
         "router_cpu_ms_per_step": [round(1e3 * c / max(1, steps), 1) if c is not None else None
                                    for c in router_cpu],
         "router_rss_mib": [round(v, 1) if (v := rss_mib(r.pid)) is not None else None for r in routers],
-        "rss_mib": rss,
+        "rss_mib": rss, "cpu_ms_per_step": cpu_ms_per_step,
         "machine_busy_cores": round(cores, 2), "bench_cores": round(ours_cores, 2),
         "other_cores": round(max(0.0, cores - ours_cores), 2),
         "startup_s": round(startup_s, 1), "mission_wall_s": round(wall_s, 1), "timed_out": timed_out,
@@ -342,6 +354,7 @@ def run_fleet(plans: list[RobotPlan], routers: list[Router], *, args: argparse.N
           f"median {result['step_median_ms']} ms p95 {result['step_p95_ms']} ms (goal-to-step median "
           f"{result['goal_to_step_median_ms']} ms); router CPU {result['router_cpu_fraction']} of a core; RSS MiB "
           + ", ".join(f"{s} {v['mean']:.0f}" for s, v in rss.items())
+          + "; CPU ms/step " + ", ".join(f"{s} {v:.0f}" for s, v in cpu_ms_per_step.items())
           + f"; machine {cores:.2f} cores busy ({result['other_cores']:.2f} not ours); start-up {startup_s:.0f} s, "
           f"missions {wall_s:.0f} s", flush=True)
     return result
@@ -383,7 +396,8 @@ def main() -> None:
                    help="paced runs: the sim's drive_time_s, seconds per goal (default %(default)s)")
     p.add_argument("--no-unpaced", action="store_true", help="skip the unpaced runs (drive time 0)")
     p.add_argument("--no-stagger", action="store_true", help="paced missions all start at once (lockstep)")
-    p.add_argument("--mesh-robots", type=int, default=4, help="robots of the two-router mesh run; 0 = none")
+    p.add_argument("--mesh-robots", type=int, default=2,
+                   help="robots of the two-router mesh run, split across the routers (default 2); 0 = none")
     p.add_argument("--scenario", default="simple")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start-timeout-s", type=float, default=240.0, help="for every robot's services to be alive")
