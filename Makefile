@@ -44,7 +44,7 @@ lint: setup
 	$(BIN)/mypy common scout
 
 bench: setup
-	for b in transport sim perception graph planner mission scenes; do $(BIN)/python bench/$$b.py || exit 1; done
+	for b in transport sim perception graph planner mission scenes fleet; do $(BIN)/python bench/$$b.py || exit 1; done
 
 clean:
 	rm -rf $(VENV) out

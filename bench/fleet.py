@@ -41,7 +41,7 @@ Bounded: every wait has a timeout (start-up, each mission, the router's start), 
 services through their Stack's supervisor) is stopped on exit, on an error and on Ctrl-C/SIGTERM. Default run:
 about 6-8 minutes on 2 cores.
 
-    .venv/bin/python bench/fleet.py [--robots 1,2,4,8] [--observations 6] [--drive-time-s 4] [--scenario simple]
+    .venv/bin/python bench/fleet.py [--robots 1,2,4,8] [--observations 6] [--drive-time-s 3] [--scenario simple]
                                     [--mesh-robots 2] [--no-unpaced] [--out out/bench-fleet]
 
 Prints a table and ends with one JSON line (``paced``/``unpaced``: robot count -> figures; ``mesh``).
@@ -60,7 +60,7 @@ import sys
 import threading
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -72,6 +72,7 @@ import numpy as np  # noqa: E402
 
 from common import keys as K  # noqa: E402
 from common.bus import free_port  # noqa: E402
+from common.log import setup_logging  # noqa: E402
 from scout.cli import _scenario  # noqa: E402
 from scout.stack import MissionRecord, Stack, StackOptions, run_mission  # noqa: E402
 
@@ -215,10 +216,18 @@ def _pct(values: list[float], q: float) -> float | None:
     return round(float(np.percentile(values, q)), 1) if values else None
 
 
+def _event_printer(robot: str) -> Callable[[str], None]:
+    """The launcher's events of one robot (a service that died and was restarted, ...), on stderr."""
+    def show(msg: str) -> None:
+        print(f"  [{robot}] {msg}", file=sys.stderr, flush=True)
+    return show
+
+
 @contextlib.contextmanager
 def _stacks(plans: list[RobotPlan], *, args: argparse.Namespace, namespace: str, drive_time_s: float,
-            out_dir: Path) -> Iterator[list[Stack]]:
-    """Enter one Stack per robot; on exit stop them all at once (SIGTERM to every service, in parallel)."""
+            out_dir: Path, exit_codes: dict[str, int | None]) -> Iterator[list[Stack]]:
+    """Enter one Stack per robot; on exit stop them all at once (SIGTERM to every service, in parallel) and fill
+    ``exit_codes`` (``robot/service`` -> exit code; -9: it ignored SIGTERM for 8 s and was killed)."""
     scenario_path, vocabulary = _scenario(args.scenario)
     stacks: list[Stack] = []
     try:
@@ -230,8 +239,7 @@ def _stacks(plans: list[RobotPlan], *, args: argparse.Namespace, namespace: str,
             opts = StackOptions(scenario_path=scenario_path, vocabulary=vocabulary, perception="simulated",
                                 seed=args.seed, robot=plan.name, namespace=namespace, router=plan.router,
                                 out_dir=out_dir / plan.name, log_level="WARNING", extra_env=extra)
-            stack = Stack(opts, on_event=lambda msg, robot=plan.name: print(f"  [{robot}] {msg}", file=sys.stderr),
-                          handle_signals=False, stop_timeout_s=8.0)
+            stack = Stack(opts, on_event=_event_printer(plan.name), handle_signals=False, stop_timeout_s=8.0)
             stack.__enter__()
             stacks.append(stack)
         yield stacks
@@ -244,6 +252,10 @@ def _stacks(plans: list[RobotPlan], *, args: argparse.Namespace, namespace: str,
             t.start()
         for t in threads:
             t.join(timeout=20.0)  # Supervisor.stop kills after 8 s; this only bounds a stuck session close
+        for stack in stacks:
+            if stack.supervisor is not None:
+                for name, child in stack.supervisor.children.items():
+                    exit_codes[f"{stack.opts.robot}/{name}"] = None if child.popen is None else child.popen.poll()
 
 
 def run_fleet(plans: list[RobotPlan], routers: list[Router], *, args: argparse.Namespace, drive_time_s: float,
@@ -251,7 +263,9 @@ def run_fleet(plans: list[RobotPlan], routers: list[Router], *, args: argparse.N
     """Start every robot of ``plans`` on the running ``routers``, run one mission each, return the figures."""
     namespace = f"fleet-{uuid.uuid4().hex[:8]}"
     t_start = time.monotonic()
-    with _stacks(plans, args=args, namespace=namespace, drive_time_s=drive_time_s, out_dir=out_dir) as stacks:
+    exit_codes: dict[str, int | None] = {}
+    with _stacks(plans, args=args, namespace=namespace, drive_time_s=drive_time_s, out_dir=out_dir,
+                 exit_codes=exit_codes) as stacks:
         deadline = time.monotonic() + args.start_timeout_s
         for stack in stacks:
             missing = stack.wait_ready(timeout_s=max(1.0, deadline - time.monotonic()))
@@ -349,6 +363,7 @@ def run_fleet(plans: list[RobotPlan], routers: list[Router], *, args: argparse.N
         "other_cores": round(max(0.0, cores - ours_cores), 2),
         "startup_s": round(startup_s, 1), "mission_wall_s": round(wall_s, 1), "timed_out": timed_out,
         "end_reasons": reasons,
+        "unclean_exits": {k: v for k, v in exit_codes.items() if v not in (0, None)},
     }
     print(f"{label:>8} {len(plans):>2} robots: {finished}/{len(plans)} missions, {steps} steps, step latency "
           f"median {result['step_median_ms']} ms p95 {result['step_p95_ms']} ms (goal-to-step median "
@@ -392,7 +407,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--robots", default="1,2,4,8", help="robot counts on one router (default %(default)s)")
     p.add_argument("--observations", type=int, default=6, help="observation cap of every mission (default 6)")
-    p.add_argument("--drive-time-s", type=float, default=4.0,
+    p.add_argument("--drive-time-s", type=float, default=3.0,
                    help="paced runs: the sim's drive_time_s, seconds per goal (default %(default)s)")
     p.add_argument("--no-unpaced", action="store_true", help="skip the unpaced runs (drive time 0)")
     p.add_argument("--no-stagger", action="store_true", help="paced missions all start at once (lockstep)")
@@ -404,6 +419,7 @@ def main() -> None:
     p.add_argument("--mission-timeout-s", type=float, default=300.0, help="for all missions of one run")
     p.add_argument("--out", default="out/bench-fleet")
     args = p.parse_args()
+    setup_logging("bench-fleet", level="WARNING")  # the supervisors' warnings (a service killed on stop) with fields
     counts = [int(v) for v in args.robots.split(",") if v.strip()]
     if not counts or min(counts) < 1 or args.observations < 1 or not math.isfinite(args.drive_time_s) or (
             args.drive_time_s < 0):
