@@ -38,8 +38,10 @@ latency measures contention on the bus and the router. Both are run for every ro
 after i/N of it): robots of a fleet are not in lockstep (``--no-stagger``: all at once, the worst case).
 
 Bounded: every wait has a timeout (start-up, each mission, the router's start), every process (routers by pid;
-services through their Stack's supervisor) is stopped on exit, on an error and on Ctrl-C/SIGTERM. Default run:
-about 6-8 minutes on 2 cores.
+services through their Stack's supervisor) is stopped on exit, on an error and on Ctrl-C/SIGTERM (checked: none
+left after a SIGINT mid-run). Default run (6 observations per mission, for every robot count; the 1-robot p95 is then
+about the largest of 6): 430 s on the 2-core development machine under a load average of 14-24 from other work,
+about 11 GiB of memory at 8 robots. Figures and their caveats: docs/deployment.md, "Fleets".
 
     .venv/bin/python bench/fleet.py [--robots 1,2,4,8] [--observations 6] [--drive-time-s 3] [--scenario simple]
                                     [--mesh-robots 2] [--no-unpaced] [--out out/bench-fleet]
