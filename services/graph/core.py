@@ -20,8 +20,9 @@ from common.messages import GraphEdge, GraphNode, Observation, QueryMatch, Scene
 from services.graph import belief as bel
 from services.graph import edges as edge_rules
 from services.graph import existence as ex
-from services.graph import merge
+from services.graph import local_edges, merge
 from services.graph.belief import FrameEvidence
+from services.graph.index import BoxIndex, frustum_box
 from services.graph.params import PsggParams
 from services.graph.voxels import (
     bounded_downsample,
@@ -305,18 +306,72 @@ def check_observation(obs: Observation, vocab: Vocab) -> str | None:
 
 
 class Psgg:
-    """Probabilistic scene graph generator: G_{t-1} + D_t -> G_t."""
+    """Probabilistic scene graph generator: G_{t-1} + D_t -> G_t.
 
-    def __init__(self, params: PsggParams, vocab: Vocab | None = None) -> None:
+    With ``spatial_index`` (the default) each frame's steps look only at the nodes near the frame, found through a
+    ``BoxIndex`` of the node boxes; without it they scan every node (the reference: the results are the same)."""
+
+    def __init__(self, params: PsggParams, vocab: Vocab | None = None, *, spatial_index: bool = True) -> None:
         self.p = params
         self.vocab = vocab
-        self.nodes: dict[int, ObjectNode] = {}
-        self.edges: list[tuple[int, int, str]] = []
+        self.nodes: dict[int, ObjectNode] = {}  # ids ascend in insertion order (new ids grow; persist loads sorted)
         self.next_node_id = 0
         self.frames_integrated = 0
         self.last_frame_id = -1
         self.integrated_frame_ids: set[int] = set()
         self._edge_node_ids: set[int] = set()  # the nodes the current edges were computed over
+        self.index: BoxIndex | None = BoxIndex() if spatial_index else None
+        self._dropped: list[int] = []  # nodes merged away since the last edge refresh
+        self._edge_set: set[tuple[int, int, str]] = set()
+        self._edges_by_node: dict[int, set[tuple[int, int, str]]] = {}
+        self._edges_sorted: list[tuple[int, int, str]] | None = []
+
+    # -- edges and the index ------------------------------------------------------------------------------------
+    @property
+    def edges(self) -> list[tuple[int, int, str]]:
+        """E_t as (source, target, relation), sorted by relation then ids (sorted lazily: a frame changes few)."""
+        if self._edges_sorted is None:
+            self._edges_sorted = sorted(self._edge_set, key=lambda e: (e[2], e[0], e[1]))
+        return self._edges_sorted
+
+    @edges.setter
+    def edges(self, value: list[tuple[int, int, str]]) -> None:
+        self._edge_set = set()
+        self._edges_by_node = {}
+        self._change_edges(set(), set(value))
+
+    def _change_edges(self, remove: set[tuple[int, int, str]], add: set[tuple[int, int, str]]) -> None:
+        for e in remove - add:
+            if e in self._edge_set:
+                self._edge_set.discard(e)
+                for i in e[:2]:
+                    self._edges_by_node[i].discard(e)
+        for e in add - self._edge_set:
+            self._edge_set.add(e)
+            for i in e[:2]:
+                self._edges_by_node.setdefault(i, set()).add(e)
+        self._edges_sorted = None
+
+    def _edges_of(self, node_id: int) -> set[tuple[int, int, str]]:
+        return set(self._edges_by_node.get(node_id, ()))
+
+    def _index_ready(self) -> BoxIndex | None:
+        """The index (None without one), rebuilt when nodes were added around it (``persist.load_state`` fills
+        ``nodes`` directly)."""
+        if self.index is not None and len(self.index) != len(self.nodes):
+            self.index.clear()
+            for n in self.nodes.values():
+                self.index.put(n.node_id, n.box_min, n.box_max)
+        return self.index
+
+    def _refit(self, node: ObjectNode) -> None:
+        node.refit(self.p.overlap_voxel_m, point_voxel_m=self.p.point_voxel_m)
+        if self.index is not None:
+            self.index.put(node.node_id, node.box_min, node.box_max)
+
+    def _in_order(self, ids: set[int]) -> list[ObjectNode]:
+        """The nodes ``ids`` in ``self.nodes`` order (ascending ids)."""
+        return [self.nodes[i] for i in sorted(ids) if i in self.nodes]
 
     # -- vocabulary ---------------------------------------------------------------------------------------------
     def tau_for(self, vocab: Vocab) -> float:
@@ -376,11 +431,11 @@ class Psgg:
 
         # d's support points are voxel-downsampled once (as they will be stored): S_sp and fusion use these
         down = [voxel_downsample(o.points, self.p.point_voxel_m) for o in valid]
-        s_sp = self.spatial_matrix(valid, points=down)
-        scores = self.association_matrix(valid, points=down, s_sp=s_sp)
+        node_ids = self.association_candidates(down)  # the columns: every node whose S_sp can be above 0
+        s_sp = self.spatial_matrix(valid, points=down, node_ids=node_ids)
+        scores = self.association_matrix(valid, points=down, s_sp=s_sp, node_ids=node_ids)
         assignment = greedy_one_to_one(scores, 1.01, eligible=association_eligible(
-            s_sp, scores, self._box_iou_to_nodes(down), self.p))
-        node_ids = list(self.nodes)
+            s_sp, scores, self._box_iou_to_nodes(down, node_ids), self.p))
         frame_obs: dict[int, list[Observation]] = {}  # D_i^t
         for j, obs in enumerate(valid):
             if j in assignment:
@@ -409,7 +464,10 @@ class Psgg:
             report.merged = self.merge_duplicates(list(frame_obs))
         # a merge grew the kept node's box: it is touched too (the removed one's box lies inside it); a node that
         # fell below the existence threshold may have stood between two others anywhere: then all edges are redone
-        hidden_now = any(i in self.nodes and not self.is_visible(self.nodes[i]) for i in self._edge_node_ids)
+        # (only nodes whose existence changed this frame can have been hidden by it)
+        changed = self._edge_node_ids if self.index is None else set(frame_obs) | set(report.missed)
+        hidden_now = any(i in self._edge_node_ids and i in self.nodes and not self.is_visible(self.nodes[i])
+                         for i in changed)
         self.refresh_edges(None if hidden_now else list(frame_obs) + [keep for keep, _ in report.merged])
         self.frames_integrated += 1
         self.last_frame_id = frame_id
@@ -471,7 +529,13 @@ class Psgg:
         associated with; returns their ids."""
         p = self.p
         missed = []
-        for node in self.nodes.values():
+        index = self._index_ready()
+        if index is None:
+            candidates = list(self.nodes.values())
+        else:  # a node outside the frustum's box has no point in view
+            candidates = self._in_order(index.query(*frustum_box(camera.intrinsics, camera.T_world_cam,
+                                                                 p.existence_max_range_m)))
+        for node in candidates:
             if node.node_id in seen:
                 continue
             pts = node.points[:: max(1, len(node.points) // 64)]  # a strided sample is enough for a share
@@ -487,16 +551,33 @@ class Psgg:
         """Whether the node is published (existence at least the threshold; always with the paper's belief)."""
         return not self.dirichlet or node.existence >= self.p.existence_threshold
 
+    def association_candidates(self, points: list[np.ndarray]) -> list[int]:
+        """Ids (in ``self.nodes`` order) of the nodes whose box, grown by box_margin_m, meets the box of one of the
+        point sets grown likewise (S_sp's intersection check): every node S_sp can score above 0. All nodes
+        without the index."""
+        index = self._index_ready()
+        if index is None:
+            return list(self.nodes)
+        near: set[int] = set()
+        for q in points:
+            pts = np.asarray(q, np.float64)
+            if len(pts):
+                near |= index.query_grown(pts.min(axis=0), pts.max(axis=0), 2.0 * self.p.box_margin_m)
+        return sorted(near)
+
+    def _columns(self, node_ids: list[int] | None) -> list[ObjectNode]:
+        return list(self.nodes.values()) if node_ids is None else [self.nodes[i] for i in node_ids]
+
     def association_matrix(self, observations: list[Observation], *, points: list[np.ndarray] | None = None,
-                           s_sp: np.ndarray | None = None) -> np.ndarray:
-        """A(d_j, o_i) for every observation (rows) and node (columns, in ``self.nodes`` order); ``points``
-        replaces each observation's support points (the downsampled ones ``integrate`` uses); ``s_sp`` is
-        ``spatial_matrix``'s result when the caller already has it."""
-        nodes = list(self.nodes.values())
+                           s_sp: np.ndarray | None = None, node_ids: list[int] | None = None) -> np.ndarray:
+        """A(d_j, o_i) for every observation (rows) and node (columns, in ``self.nodes`` order, or the nodes
+        ``node_ids``); ``points`` replaces each observation's support points (the downsampled ones ``integrate``
+        uses); ``s_sp`` is ``spatial_matrix``'s result when the caller already has it."""
+        nodes = self._columns(node_ids)
         A = np.zeros((len(observations), len(nodes)))
         if not observations or not nodes:
             return A
-        S_sp = self.spatial_matrix(observations, points=points) if s_sp is None else s_sp
+        S_sp = self.spatial_matrix(observations, points=points, node_ids=node_ids) if s_sp is None else s_sp
         F_vis = np.stack([n.f_vis for n in nodes])
         F_text = np.stack([n.f_text for n in nodes])
         D_vis = np.stack([l2_normalize(o.f_vis) for o in observations])
@@ -507,9 +588,10 @@ class Psgg:
         S_text = np.einsum("jd,id->ji", D_text, F_text)
         return self.p.lambda_sp * S_sp + self.p.lambda_vis * S_vis + self.p.lambda_text * S_text
 
-    def _box_iou_to_nodes(self, points: list[np.ndarray]) -> np.ndarray:
-        """Box IoU of each point set against every node (boxes thickened to point_voxel_m)."""
-        nodes = list(self.nodes.values())
+    def _box_iou_to_nodes(self, points: list[np.ndarray], node_ids: list[int] | None = None) -> np.ndarray:
+        """Box IoU of each point set against every node, or the nodes ``node_ids`` (boxes thickened to
+        point_voxel_m)."""
+        nodes = self._columns(node_ids)
         if not points or not nodes:
             return np.zeros((len(points), len(nodes)))
         v = self.p.point_voxel_m
@@ -518,11 +600,11 @@ class Psgg:
         o_min, o_max = thicken(np.stack([n.box_min for n in nodes]), np.stack([n.box_max for n in nodes]), v)
         return box_iou_matrix(d_min, d_max, o_min, o_max)
 
-    def spatial_matrix(self, observations: list[Observation], *, points: list[np.ndarray] | None = None
-                       ) -> np.ndarray:
+    def spatial_matrix(self, observations: list[Observation], *, points: list[np.ndarray] | None = None,
+                       node_ids: list[int] | None = None) -> np.ndarray:
         """S_sp(d_j, o_i): 0 unless the boxes (grown by box_margin_m) intersect, else the share of d's points in
-        voxels of o_i (at o_i's ``key_voxel_m``)."""
-        nodes = list(self.nodes.values())
+        voxels of o_i (at o_i's ``key_voxel_m``); columns as in ``association_matrix``."""
+        nodes = self._columns(node_ids)
         S_sp = np.zeros((len(observations), len(nodes)))
         if not observations or not nodes:
             return S_sp
@@ -553,8 +635,8 @@ class Psgg:
             log_belief=np.full(len(vocab.labels), -math.log(len(vocab.labels))),  # uniform prior p^0
         )
         node.first_frame_id = frame_id
-        node.refit(self.p.overlap_voxel_m, point_voxel_m=self.p.point_voxel_m)
         self.nodes[node.node_id] = node
+        self._refit(node)
         self.next_node_id += 1
         return node
 
@@ -565,7 +647,7 @@ class Psgg:
         node.f_vis = count_weighted_embedding(node.f_vis, node.n_detections, obs.f_vis)
         node.f_text = count_weighted_embedding(node.f_text, node.n_detections, obs.f_text)
         node.n_detections += 1
-        node.refit(self.p.overlap_voxel_m, point_voxel_m=self.p.point_voxel_m)
+        self._refit(node)
 
     # -- duplicate merge (beyond the paper) ---------------------------------------------------------------------
     def point_overlap(self, a: ObjectNode, b: ObjectNode) -> float:
@@ -586,7 +668,7 @@ class Psgg:
             a_id = queue.pop()
             if a_id not in self.nodes:
                 continue
-            b = merge.duplicate_of(self.nodes[a_id], list(self.nodes.values()), self.p)
+            b = merge.duplicate_of(self.nodes[a_id], self._merge_pool(self.nodes[a_id]), self.p)
             if b is None:
                 continue
             a = self.nodes[a_id]
@@ -595,6 +677,14 @@ class Psgg:
             merged.append((keep.node_id, drop.node_id))
             queue.append(keep.node_id)
         return merged
+
+    def _merge_pool(self, a: ObjectNode) -> list[ObjectNode]:
+        """The nodes a may duplicate: both merge routes need boxes that meet once thickened to point_voxel_m
+        (when merge_min_iou and merge_min_containment are positive; else every node)."""
+        index = self._index_ready()
+        if index is None or self.p.merge_min_iou <= 0 or self.p.merge_min_containment <= 0:
+            return list(self.nodes.values())
+        return self._in_order(index.query_grown(a.box_min, a.box_max, self.p.point_voxel_m))
 
     def merge_nodes(self, keep: ObjectNode, drop: ObjectNode) -> None:
         """Fold ``drop`` into ``keep``: points united, embeddings count-weighted, per-frame evidence united
@@ -612,14 +702,33 @@ class Psgg:
         keep.existence_log_odds = max(keep.existence_log_odds, drop.existence_log_odds)
         self._fold_and_refresh(keep)
         keep.last_frame_id = max(keep.last_frame_id, drop.last_frame_id)
-        keep.refit(self.p.overlap_voxel_m, point_voxel_m=self.p.point_voxel_m)
+        self._refit(keep)
         del self.nodes[drop.node_id]
+        if self.index is not None:
+            self.index.remove(drop.node_id)
+        self._dropped.append(drop.node_id)
 
     # -- edges --------------------------------------------------------------------------------------------------
     def refresh_edges(self, touched: list[int] | None = None) -> None:
         """Recompute E_t from the updated boxes (rules in ``services/graph/edges.py``) of the published nodes (a node
         below the existence threshold neither has edges nor blocks them). With ``touched`` (node ids changed this
-        frame), only edges within ``dirty_radius_m`` of them are recomputed; None recomputes all."""
+        frame), only edges within ``dirty_radius_m`` of them are recomputed; None recomputes all. With the index the
+        recomputation runs on the nodes near ``touched`` only (``local_edges.refresh_near``)."""
+        index = self._index_ready()
+        if touched is not None and index is not None and local_edges.applies(self.p):
+            remove, add = local_edges.refresh_near(touched=touched, dropped=self._dropped, nodes=self.nodes,
+                                                   visible=self.is_visible, index=index, edges_of=self._edges_of,
+                                                   p=self.p)
+            self._change_edges(remove, add)
+            self._edge_node_ids.difference_update(self._dropped)
+            for i in touched:
+                if i in self.nodes and self.is_visible(self.nodes[i]):
+                    self._edge_node_ids.add(i)
+                else:
+                    self._edge_node_ids.discard(i)
+            self._dropped = []
+            return
+        self._dropped = []
         nodes = [n for n in self.nodes.values() if self.is_visible(n)]
         self._edge_node_ids = {n.node_id for n in nodes}
         if not nodes:
