@@ -1,5 +1,6 @@
 """Graph service benchmark: median time to integrate one frame's observations at the paper's scale (13 objects,
-640x480) and with 500 nodes in the graph, the TSDF step timed on its own, and the state write.
+640x480), its growth with the nodes in the graph (100 to 2,000 nodes, 13 observed per frame, a log-log fit of the
+median against the nodes: ``growth_exponent``), the TSDF step timed on its own, and the state write.
 
 Run: ``.venv/bin/python bench/graph.py [--frames 20]``. Prints figures, then one line of JSON.
 
@@ -33,6 +34,7 @@ from services.graph.tsdf import TsdfMap
 
 DIM = 512  # CLIP ViT-B embedding size
 RNG = np.random.default_rng(0)
+SWEEP_NODES = (100, 250, 500, 1000, 2000)
 
 
 def unit_rows(n: int) -> np.ndarray:
@@ -111,15 +113,23 @@ def bench_nodes(n_nodes: int, n_frames: int) -> dict[str, float]:
         idx = list(range(s, min(n_nodes, s + 50)))
         g.integrate(frame_obs(scene, idx, F, T_obj), frame_id=-1 - s, camera_xy=(0, -1))
     frames = []
-    for _ in range(n_frames):
-        start = int(RNG.integers(0, n_nodes - 13))
-        frames.append(frame_obs(scene, list(range(start, start + 13)), F, T_obj))
+    centres = np.array([pts.mean(axis=0)[:2] for pts, _ in scene])
+    for _ in range(n_frames):  # a view sees a patch: the 13 objects nearest a random point of the floor
+        here = centres[int(RNG.integers(0, n_nodes))]
+        idx = np.argsort(np.linalg.norm(centres - here, axis=1), kind="stable")[:13]
+        frames.append(frame_obs(scene, sorted(int(i) for i in idx), F, T_obj))
     times = time_integrate(g, frames, 10_000)
     t0 = time.perf_counter()
     blob = dump_state(g, version=1, stamp_s=0.0)
     dump_s = time.perf_counter() - t0
-    return {"integrate_ms_median": 1e3 * statistics.median(times), "nodes": len(g.nodes),
+    return {"integrate_ms_median": 1e3 * statistics.median(times),
+            "integrate_ms_p95": 1e3 * float(np.percentile(times, 95)), "nodes": len(g.nodes),
             "state_bytes": len(blob), "state_dump_ms": 1e3 * dump_s}
+
+
+def growth_exponent(nodes: list[int], ms: list[float]) -> float:
+    """Slope of log(ms) against log(nodes) (least squares): cost ~ nodes^slope."""
+    return float(np.polyfit(np.log(nodes), np.log(ms), 1)[0])
 
 
 def bench_tsdf(n_frames: int) -> dict[str, float]:
@@ -201,17 +211,27 @@ def main() -> None:
               f"integrate median {r[f'paper{tag}_integrate_ms_median']:.1f} ms/frame (first frame "
               f"{r[f'paper{tag}_first_frame_ms']:.1f} ms), state {r[f'paper{tag}_state_bytes'] / 1e6:.2f} MB packed in "
               f"{r[f'paper{tag}_state_dump_ms']:.1f} ms")
-    for n in (100, 250, 500):
+    scaling = []
+    print("nodes  integrate median ms  p95 ms  state MB  state dump ms   (13 observed per frame)")
+    for n in SWEEP_NODES:
         r = bench_nodes(n, args.frames)
-        out[f"n{n}_integrate_ms_median"] = r["integrate_ms_median"]
-        out[f"n{n}_state_dump_ms"] = r["state_dump_ms"]
-        out[f"n{n}_state_bytes"] = r["state_bytes"]
-        print(f"{r['nodes']} nodes, 13 observed per frame: integrate median {r['integrate_ms_median']:.1f} ms/frame, "
-              f"state {r['state_bytes'] / 1e6:.2f} MB packed in {r['state_dump_ms']:.1f} ms")
+        if n in (100, 250, 500):
+            out[f"n{n}_integrate_ms_median"] = r["integrate_ms_median"]
+            out[f"n{n}_state_dump_ms"] = r["state_dump_ms"]
+            out[f"n{n}_state_bytes"] = r["state_bytes"]
+        scaling.append({"nodes": int(r["nodes"]), "integrate_ms_median": round(r["integrate_ms_median"], 3),
+                        "integrate_ms_p95": round(r["integrate_ms_p95"], 3)})
+        print(f"{r['nodes']:5d}  {r['integrate_ms_median']:19.1f}  {r['integrate_ms_p95']:6.1f}  "
+              f"{r['state_bytes'] / 1e6:8.2f}  {r['state_dump_ms']:13.1f}")
+    exponent = growth_exponent([s["nodes"] for s in scaling], [s["integrate_ms_median"] for s in scaling])
+    print(f"growth: integrate median ~ nodes^{exponent:.2f} (log-log slope; 0 = flat, 1 = linear)")
     out.update(bench_tsdf(args.frames))
     print(f"TSDF (640x480, {out['tsdf_voxel_m']} m voxels): median {out['tsdf_ms_median']:.1f} ms/frame, "
           f"{out['tsdf_blocks']} blocks")
-    print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}))
+    doc: dict[str, object] = {k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}
+    doc["scaling"] = scaling
+    doc["growth_exponent"] = round(exponent, 3)
+    print(json.dumps(doc))
 
 
 if __name__ == "__main__":
