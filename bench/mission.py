@@ -28,10 +28,11 @@ from scout.cli import _scenario
 from scout.stack import Stack, StackOptions, run_mission
 
 
-def bench_backend(backend: str, *, scenario: str, observations: int, out_dir: Path) -> dict[str, float]:
+def bench_backend(backend: str, *, scenario: str, observations: int, out_dir: Path, log_level: str = "WARNING"
+                  ) -> dict[str, float]:
     scenario_path, vocabulary = _scenario(scenario)
     opts = StackOptions(scenario_path=scenario_path, vocabulary=vocabulary, perception=backend, out_dir=out_dir,
-                        log_level="WARNING")
+                        log_level=log_level)
     arrivals: dict[str, dict[int, float]] = {"goal": {}, "frame": {}, "obs": {}, "graph": {}}
     frame_of_goal: dict[int, int] = {}
     lock = threading.Lock()
@@ -77,11 +78,13 @@ def bench_backend(backend: str, *, scenario: str, observations: int, out_dir: Pa
             splits["graph"].append(t_graph - t_obs)
             prev_graph_t = t_graph
     steps = record.statuses[-1].step if record.statuses else 0
+    nodes = record.statuses[-1].n_nodes if record.statuses else 0
     result = {f"{backend}_mission_s": round(t_mission, 1), f"{backend}_startup_s": round(t_ready - t_start, 1),
               f"{backend}_observations": steps,
-              f"{backend}_per_observation_s": round(t_mission / max(1, steps), 3)}
+              f"{backend}_per_observation_s": round(t_mission / max(1, steps), 3), f"{backend}_graph_nodes": nodes}
     for service, values in splits.items():
         result[f"{backend}_{service}_median_ms"] = round(1e3 * float(np.median(values)), 1) if values else None
+        result[f"{backend}_{service}_p95_ms"] = round(1e3 * float(np.percentile(values, 95)), 1) if values else None
     print(f"{backend}: {steps} observations in {t_mission:.1f} s ({t_mission / max(1, steps):.2f} s each; "
           f"start-up {t_ready - t_start:.1f} s); median per step: "
           + ", ".join(f"{s} {result[f'{backend}_{s}_median_ms']} ms" for s in splits))

@@ -54,7 +54,7 @@ def main(argv: list[str]) -> int:
     g = sub.add_parser("generate", help="write a suite (--suite) or one scene (--family, --seed)")
     g.add_argument("--suite", choices=sorted(generate.SUITE_SEEDS), help="train, val or test")
     g.add_argument("--size", type=int, default=generate.SUITE_SIZE, help="scenes in the suite")
-    g.add_argument("--family", choices=generate.FAMILIES)
+    g.add_argument("--family", choices=generate.FAMILIES + generate.LARGE_FAMILIES)
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--out", required=True, help="folder for the YAML files")
     v = sub.add_parser("validate", help="load and check scene files (exit 2 on the first bad one)")

@@ -7,6 +7,10 @@ the other) and ``cluttered_shelf`` (a three-board shelf packed with repeated cla
 from the simulator's catalogue with randomised colours; a candidate that breaks a rule of ``validate`` is drawn
 again (a new attempt from the same seed), so every scene written is valid and the same seed gives the same scene.
 
+A large family outside the suites (``LARGE_FAMILIES``): ``apartment``, four rooms in a row joined by doorways, each
+with two shelves, a table and a cabinet: at least ``MIN_OBJECTS["apartment"]`` (100) objects, for the scale benchmarks
+(``bench/room.py``).
+
 Suites: scene ``i`` of suite ``s`` uses family ``FAMILIES[i % 5]`` and seed ``SUITE_SEEDS[s] + i``; the seed ranges
 of ``train``, ``val`` and ``test`` are disjoint (at most ``MAX_SUITE`` scenes each).
 """
@@ -26,6 +30,8 @@ from services.sim.scenario import ScenarioError, parse_scenario
 from services.sim.validate import violations
 
 FAMILIES = ("single_shelf", "corner_pantry", "table_room", "two_rooms", "cluttered_shelf")
+LARGE_FAMILIES = ("apartment",)  # not in the suites: the suites' scenes stay what they were
+MIN_OBJECTS = {"apartment": 100}  # else 4
 SUITE_SEEDS = {"train": 10_000, "val": 20_000, "test": 30_000}
 MAX_SUITE = 10_000
 SUITE_SIZE = 20
@@ -216,12 +222,31 @@ def _cluttered_shelf(sc: _Scene) -> None:
     sc.container("tray", float(sc.rng.uniform(1.2, sx / 2 - 0.4)), sy / 2 - 0.3, -90.0, n=2)
 
 
+APARTMENT_ROOMS = 4
+
+
+def _apartment(sc: _Scene) -> None:
+    sx, sy = sc.size_m
+    room_w = sx / APARTMENT_ROOMS
+    for r in range(APARTMENT_ROOMS):
+        x0 = -sx / 2 + r * room_w  # the room's left side
+        if r > 0:  # an interior wall with a doorway in its front half (the furniture stands at the back)
+            door = float(sc.rng.uniform(0.8, sy / 2 - 0.6))
+            sc.walls.append({"from_m": [round(x0, 3), -sy / 2], "to_m": [round(x0, 3), sy / 2],
+                             "doors": [{"center_m": round(door, 2), "width_m": 0.9}]})
+        xc = x0 + room_w / 2
+        sc.shelf(xc - 0.55, sy / 2 - 0.25, -90.0, levels=[0.35, 0.72, 1.08], width_m=1.4, n_per_level=(4, 5))
+        sc.shelf(xc + 0.7, sy / 2 - 1.3, 180.0, levels=[0.40, 0.80], width_m=1.0, n_per_level=(3, 4))
+        sc.table(xc - 0.3, 0.2, 90.0, n=int(sc.rng.integers(4, 7)))
+        sc.cabinet(xc + 0.5, -sy / 2 + 0.3, 90.0, width_m=0.9, n_top=2)
+
+
 BUILDERS: dict[str, Callable[[_Scene], None]] = {
     "single_shelf": _single_shelf, "corner_pantry": _corner_pantry, "table_room": _table_room,
-    "two_rooms": _two_rooms, "cluttered_shelf": _cluttered_shelf,
+    "two_rooms": _two_rooms, "cluttered_shelf": _cluttered_shelf, "apartment": _apartment,
 }
 ROOM_M = {"single_shelf": (5.0, 4.0), "corner_pantry": (5.0, 4.5), "table_room": (5.0, 4.5),
-          "two_rooms": (7.0, 4.0), "cluttered_shelf": (5.0, 4.0)}
+          "two_rooms": (7.0, 4.0), "cluttered_shelf": (5.0, 4.0), "apartment": (14.0, 5.0)}
 
 
 def _draft(family: str, seed: int, attempt: int, name: str) -> dict[str, Any]:
@@ -231,7 +256,8 @@ def _draft(family: str, seed: int, attempt: int, name: str) -> dict[str, Any]:
     BUILDERS[family](sc)
     labels = sorted({f["label"] for f in sc.furniture} | {o["label"] for o in sc.objects})
     extra = [str(d) for d in rng.choice(DISTRACTORS, size=6, replace=False)]
-    start_x = size[0] / 4 if family == "two_rooms" else float(rng.uniform(-0.5, 0.5))
+    start_x = {"two_rooms": size[0] / 4, "apartment": -size[0] / 2 + size[0] / APARTMENT_ROOMS / 2
+               }.get(family, float(rng.uniform(-0.5, 0.5)))
     room: dict[str, Any] = {"size_m": list(size), "wall_height_m": 2.0, "wall_thickness_m": 0.1}
     if sc.walls:
         room["walls"] = sc.walls
@@ -245,14 +271,14 @@ def _draft(family: str, seed: int, attempt: int, name: str) -> dict[str, Any]:
 def generate_scene(*, family: str, seed: int, name: str = "", max_attempts: int = 50) -> dict[str, Any]:
     """A valid scene mapping (as a scene file holds it) of ``family`` from ``seed``; deterministic."""
     if family not in BUILDERS:
-        raise ValueError(f"unknown family {family!r}; known: {list(FAMILIES)}")
+        raise ValueError(f"unknown family {family!r}; known: {list(FAMILIES + LARGE_FAMILIES)}")
     name = name or f"{family}-{seed}"
     last: list[str] = []
     for attempt in range(max_attempts):
         data = _draft(family, seed, attempt, name)
         scenario = parse_scenario(data, src=f"<generated {name}>")
         found = violations(scenario)
-        if not found and len(scenario.objects) >= 4:
+        if not found and len(scenario.objects) >= MIN_OBJECTS.get(family, 4):
             return data
         last = [str(v) for v in found]
     raise ScenarioError(f"no valid {family} scene from seed {seed} in {max_attempts} attempts; last: {last[:3]}")

@@ -52,9 +52,12 @@ class OrientedBox:
 def penetration_m(a: OrientedBox, b: OrientedBox) -> float:
     """How deep two oriented boxes interpenetrate (the smallest overlap over the 15 separating axes); <= 0 when
     they are apart or just touch."""
+    d = b.center - a.center
+    gap_m = float(np.linalg.norm(d)) - float(np.linalg.norm(a.half)) - float(np.linalg.norm(b.half))
+    if gap_m > 0:  # the bounding spheres are apart: so are the boxes (most pairs of a large scene; saves the SAT)
+        return -gap_m
     axes = [a.R[:, i] for i in range(3)] + [b.R[:, i] for i in range(3)]
     axes += [np.cross(a.R[:, i], b.R[:, j]) for i in range(3) for j in range(3)]
-    d = b.center - a.center
     depth = math.inf
     for ax in axes:
         n = float(np.linalg.norm(ax))

@@ -97,3 +97,17 @@ def test_a_floating_object_is_caught_by_the_physics_check() -> None:
         moved = world.settle(steps=120)
     assert moved[e.name] > 0.03
     assert np.isfinite(list(moved.values())).all()
+
+
+
+def test_an_apartment_holds_at_least_100_objects_over_four_rooms() -> None:
+    # (bench/room.py builds it in pybullet and runs a mission in it: too slow for a test on 2 cores). Seed 2's first
+    # draft is valid: one validation (generate_scene returns only scenes that ``violations`` passes)
+    data = generate.generate_scene(family="apartment", seed=2, max_attempts=1)
+    sc = parse_scenario(data)
+    assert len(sc.objects) >= generate.MIN_OBJECTS["apartment"] >= 100
+    assert len(data["room"]["walls"]) == generate.APARTMENT_ROOMS - 1  # interior walls, each with a doorway
+    room_w = data["room"]["size_m"][0] / generate.APARTMENT_ROOMS
+    rooms = {int((f["position_m"][0] + data["room"]["size_m"][0] / 2) // room_w) for f in data["furniture"]}
+    assert rooms == set(range(generate.APARTMENT_ROOMS))  # furniture in every room
+    assert "apartment" not in generate.FAMILIES  # the suites do not change
