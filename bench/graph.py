@@ -79,12 +79,17 @@ def frame_obs(scene: list[tuple[np.ndarray, int]], idx: list[int], F: np.ndarray
     return out
 
 
-def time_integrate(g: Psgg, frames: list[list[Observation]], first_id: int) -> list[float]:
+def time_integrate(g: Psgg, frames: list[list[Observation]], first_id: int, *,
+                   cpu_s: list[float] | None = None) -> list[float]:
+    """Wall time of each frame's integration; with ``cpu_s``, this process's CPU time of each too (on a shared
+    machine wall time also counts the waits for a core)."""
     times = []
     for t, obs in enumerate(frames):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         g.integrate(obs, frame_id=first_id + t, camera_xy=(0.6, -1.5))
         times.append(time.perf_counter() - t0)
+        if cpu_s is not None:
+            cpu_s.append(time.process_time() - c0)
     return times
 
 
@@ -103,12 +108,12 @@ def bench_paper(n_frames: int, step_m: float) -> dict[str, float]:
             "paper_state_bytes": len(blob), "paper_state_dump_ms": 1e3 * dump_s}
 
 
-def bench_nodes(n_nodes: int, n_frames: int) -> dict[str, float]:
+def bench_nodes(n_nodes: int, n_frames: int, *, spatial_index: bool = True) -> dict[str, float]:
     scene = grid_scene(n_nodes)
     F, T = unit_rows(n_nodes), unit_rows(13)
     T_obj = T[np.arange(n_nodes) % 13]
     vocab = Vocab.create(vocabulary_id="v", model_id="bench", labels=[f"c{i}" for i in range(13)], embeddings=T)
-    g = Psgg(PsggParams(), vocab)
+    g = Psgg(PsggParams(), vocab, spatial_index=spatial_index)
     for s in range(0, n_nodes, 50):  # populate the graph
         idx = list(range(s, min(n_nodes, s + 50)))
         g.integrate(frame_obs(scene, idx, F, T_obj), frame_id=-1 - s, camera_xy=(0, -1))
@@ -118,11 +123,13 @@ def bench_nodes(n_nodes: int, n_frames: int) -> dict[str, float]:
         here = centres[int(RNG.integers(0, n_nodes))]
         idx = np.argsort(np.linalg.norm(centres - here, axis=1), kind="stable")[:13]
         frames.append(frame_obs(scene, sorted(int(i) for i in idx), F, T_obj))
-    times = time_integrate(g, frames, 10_000)
+    cpu: list[float] = []
+    times = time_integrate(g, frames, 10_000, cpu_s=cpu)
     t0 = time.perf_counter()
     blob = dump_state(g, version=1, stamp_s=0.0)
     dump_s = time.perf_counter() - t0
     return {"integrate_ms_median": 1e3 * statistics.median(times),
+            "integrate_cpu_ms_median": 1e3 * statistics.median(cpu),
             "integrate_ms_p95": 1e3 * float(np.percentile(times, 95)), "nodes": len(g.nodes),
             "state_bytes": len(blob), "state_dump_ms": 1e3 * dump_s}
 
@@ -192,6 +199,8 @@ def _parse_sets(items: list[str]) -> dict[str, object]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--scan-up-to", type=int, default=1000,
+                    help="also time the scan over all nodes (Psgg(spatial_index=False)) up to this many nodes")
     ap.add_argument("--replay", type=Path, nargs="+", help="recorded mission output folders to re-score")
     ap.add_argument("--set", action="append", default=[], help="PsggParams override key=value (with --replay)")
     args = ap.parse_args()
@@ -212,25 +221,37 @@ def main() -> None:
               f"{r[f'paper{tag}_first_frame_ms']:.1f} ms), state {r[f'paper{tag}_state_bytes'] / 1e6:.2f} MB packed in "
               f"{r[f'paper{tag}_state_dump_ms']:.1f} ms")
     scaling = []
-    print("nodes  integrate median ms  p95 ms  state MB  state dump ms   (13 observed per frame)")
+    print("nodes  integrate median ms  p95 ms  CPU ms  scan median ms  scan CPU ms  state MB  state dump ms"
+          "   (13 observed per frame)")
     for n in SWEEP_NODES:
         r = bench_nodes(n, args.frames)
+        r_scan = bench_nodes(n, args.frames, spatial_index=False) if n <= args.scan_up_to else None
+        scan = None if r_scan is None else r_scan["integrate_ms_median"]
         if n in (100, 250, 500):
             out[f"n{n}_integrate_ms_median"] = r["integrate_ms_median"]
             out[f"n{n}_state_dump_ms"] = r["state_dump_ms"]
             out[f"n{n}_state_bytes"] = r["state_bytes"]
         scaling.append({"nodes": int(r["nodes"]), "integrate_ms_median": round(r["integrate_ms_median"], 3),
-                        "integrate_ms_p95": round(r["integrate_ms_p95"], 3)})
+                        "integrate_ms_p95": round(r["integrate_ms_p95"], 3),
+                        "integrate_cpu_ms_median": round(r["integrate_cpu_ms_median"], 3),
+                        "scan_integrate_ms_median": None if scan is None else round(scan, 3),
+                        "scan_integrate_cpu_ms_median": None if r_scan is None else round(
+                            r_scan["integrate_cpu_ms_median"], 3)})
+        scan_txt = "-" if r_scan is None else f"{scan:14.1f}  {r_scan['integrate_cpu_ms_median']:11.1f}"
         print(f"{r['nodes']:5d}  {r['integrate_ms_median']:19.1f}  {r['integrate_ms_p95']:6.1f}  "
-              f"{r['state_bytes'] / 1e6:8.2f}  {r['state_dump_ms']:13.1f}")
+              f"{r['integrate_cpu_ms_median']:6.1f}  {scan_txt:>27}  {r['state_bytes'] / 1e6:8.2f}  "
+              f"{r['state_dump_ms']:13.1f}")
     exponent = growth_exponent([s["nodes"] for s in scaling], [s["integrate_ms_median"] for s in scaling])
-    print(f"growth: integrate median ~ nodes^{exponent:.2f} (log-log slope; 0 = flat, 1 = linear)")
+    exponent_cpu = growth_exponent([s["nodes"] for s in scaling], [s["integrate_cpu_ms_median"] for s in scaling])
+    print(f"growth: integrate median ~ nodes^{exponent:.2f} wall, nodes^{exponent_cpu:.2f} CPU "
+          "(log-log slope; 0 = flat, 1 = linear)")
     out.update(bench_tsdf(args.frames))
     print(f"TSDF (640x480, {out['tsdf_voxel_m']} m voxels): median {out['tsdf_ms_median']:.1f} ms/frame, "
           f"{out['tsdf_blocks']} blocks")
     doc: dict[str, object] = {k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}
     doc["scaling"] = scaling
     doc["growth_exponent"] = round(exponent, 3)
+    doc["growth_exponent_cpu"] = round(exponent_cpu, 3)
     print(json.dumps(doc))
 
 

@@ -45,18 +45,46 @@ def box_gap(bmin: np.ndarray, bmax: np.ndarray) -> np.ndarray:
 
 def segments_hit_boxes(p0: np.ndarray, p1: np.ndarray, bmin: np.ndarray, bmax: np.ndarray) -> np.ndarray:
     """(P, N) whether segment k (p0[k] -> p1[k]) crosses box i (slab test, closed boxes)."""
-    d = (p1 - p0)[:, None, :]
-    o = p0[:, None, :]
+    return _slab_hits(p0[:, None, :], p1[:, None, :], bmin[None, :, :], bmax[None, :, :])
+
+
+def _slab_hits(p0: np.ndarray, p1: np.ndarray, bmin: np.ndarray, bmax: np.ndarray) -> np.ndarray:
+    """The slab test on broadcast arrays (last axis xyz): whether each segment crosses each box."""
+    d = p1 - p0
+    o = p0
     with np.errstate(divide="ignore", invalid="ignore"):
-        t1 = (bmin[None, :, :] - o) / d
-        t2 = (bmax[None, :, :] - o) / d
+        t1 = (bmin - o) / d
+        t2 = (bmax - o) / d
     parallel = np.abs(d) < 1e-12
-    inside_slab = (o >= bmin[None]) & (o <= bmax[None])
+    inside_slab = (o >= bmin) & (o <= bmax)
     t_lo = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2))
     t_hi = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2))
-    enter = np.max(t_lo, axis=2)
-    leave = np.min(t_hi, axis=2)
+    enter = np.max(t_lo, axis=-1)
+    leave = np.min(t_hi, axis=-1)
     return (leave >= np.maximum(enter, 0.0)) & (enter <= 1.0)
+
+
+_SEGMENT_BOX_EPS_M = 1e-9  # far above rounding at room coordinates: a box this far off a segment's box is missed
+
+
+def blocked_segments(p0: np.ndarray, p1: np.ndarray, bmin: np.ndarray, bmax: np.ndarray, *,
+                     ignore: list[np.ndarray]) -> np.ndarray:
+    """(P,) whether segment k crosses a box other than ``ignore[m][k]`` (box indices, -1 = none) and other than the
+    boxes holding either end. The slab test runs only on the (segment, box) pairs whose boxes meet (the others
+    cannot cross), so the cost follows the boxes near each segment rather than P x N."""
+    lo = np.minimum(p0, p1) - _SEGMENT_BOX_EPS_M
+    hi = np.maximum(p0, p1) + _SEGMENT_BOX_EPS_M
+    near = np.all(bmin[None, :, :] <= hi[:, None, :], axis=2) & np.all(bmax[None, :, :] >= lo[:, None, :], axis=2)
+    kk, bb = np.nonzero(near)
+    hit = _slab_hits(p0[kk], p1[kk], bmin[bb], bmax[bb])
+    for skip in ignore:
+        hit &= bb != skip[kk]
+    for end in (p0, p1):  # boxes that hold either end do not count as "between"
+        c = end[kk]
+        hit &= ~np.all((c >= bmin[bb]) & (c <= bmax[bb]), axis=1)
+    blocked = np.zeros(len(p0), dtype=bool)
+    blocked[kk[hit]] = True
+    return blocked
 
 
 def support_points(points_b: np.ndarray, a_min: np.ndarray, a_max: np.ndarray, p: PsggParams) -> int:
@@ -180,18 +208,10 @@ def compute_edges(bmin: np.ndarray, bmax: np.ndarray, points: list[np.ndarray], 
     if len(rr):
         ii = subj[rr]
         centers = (bmin + bmax) / 2.0
-        hits = segments_hit_boxes(centers[ii], centers[jj], bmin, bmax)
-        rows = np.arange(len(ii))
-        hits[rows, ii] = False
-        hits[rows, jj] = False
-        for ends in (ii, jj):  # boxes that hold either centre do not count as "between"
-            c = centers[ends][:, None, :]
-            hits &= ~np.all((c >= bmin[None]) & (c <= bmax[None]), axis=2)
-        for k, (a, b) in enumerate(zip(ii, jj, strict=True)):
-            for s_ in (int(a), int(b)):
-                if s_ in strong_target:
-                    hits[k, strong_target[s_]] = False
-        for k in np.nonzero(~hits.any(axis=1))[0]:
+        support_i = np.array([strong_target.get(int(a), -1) for a in ii], dtype=np.int64)
+        support_j = np.array([strong_target.get(int(b), -1) for b in jj], dtype=np.int64)
+        blocked = blocked_segments(centers[ii], centers[jj], bmin, bmax, ignore=[ii, jj, support_i, support_j])
+        for k in np.nonzero(~blocked)[0]:
             a, b = int(ii[k]), int(jj[k])
             edges.append((min(a, b), max(a, b), "next_to"))
     return edges
