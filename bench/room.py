@@ -50,9 +50,11 @@ def main() -> None:
     n_parts = sum(1 for o in data["objects"] if "part_of" in o)
     print(f"{path}: {len(data['objects'])} objects ({n_parts} drawer parts), {len(data['furniture'])} furniture, "
           f"{generate.APARTMENT_ROOMS} rooms, generated in {gen_s:.1f} s")
+    graph_log = Path(args.out) / "simulated" / "logs" / "graph.log"
+    graph_log.unlink(missing_ok=True)  # the services append: an earlier run's lines would be counted
     r = bench_backend("simulated", scenario=str(path.resolve()), observations=args.observations,
                       out_dir=Path(args.out) / "simulated", log_level="INFO")
-    service_ms, nodes = service_graph_ms(Path(args.out) / "simulated" / "logs" / "graph.log")
+    service_ms, nodes = service_graph_ms(graph_log)
     out = {"room_objects": len(data["objects"]), "room_parts": n_parts, "room_furniture": len(data["furniture"]),
            "room_rooms": generate.APARTMENT_ROOMS, "room_generate_s": round(gen_s, 1)}
     out.update({k.replace("simulated_", "room_"): v for k, v in r.items()})

@@ -23,6 +23,7 @@ from services.graph import existence as ex
 from services.graph import local_edges, merge
 from services.graph.belief import FrameEvidence
 from services.graph.index import BoxIndex, frustum_box
+from services.graph.local_edges import EdgeSet
 from services.graph.params import PsggParams
 from services.graph.voxels import (
     bounded_downsample,
@@ -322,38 +323,17 @@ class Psgg:
         self._edge_node_ids: set[int] = set()  # the nodes the current edges were computed over
         self.index: BoxIndex | None = BoxIndex() if spatial_index else None
         self._dropped: list[int] = []  # nodes merged away since the last edge refresh
-        self._edge_set: set[tuple[int, int, str]] = set()
-        self._edges_by_node: dict[int, set[tuple[int, int, str]]] = {}
-        self._edges_sorted: list[tuple[int, int, str]] | None = []
+        self._edges = EdgeSet()
 
     # -- edges and the index ------------------------------------------------------------------------------------
     @property
     def edges(self) -> list[tuple[int, int, str]]:
-        """E_t as (source, target, relation), sorted by relation then ids (sorted lazily: a frame changes few)."""
-        if self._edges_sorted is None:
-            self._edges_sorted = sorted(self._edge_set, key=lambda e: (e[2], e[0], e[1]))
-        return self._edges_sorted
+        """E_t as (source, target, relation), sorted by relation then ids."""
+        return self._edges.sorted()
 
     @edges.setter
     def edges(self, value: list[tuple[int, int, str]]) -> None:
-        self._edge_set = set()
-        self._edges_by_node = {}
-        self._change_edges(set(), set(value))
-
-    def _change_edges(self, remove: set[tuple[int, int, str]], add: set[tuple[int, int, str]]) -> None:
-        for e in remove - add:
-            if e in self._edge_set:
-                self._edge_set.discard(e)
-                for i in e[:2]:
-                    self._edges_by_node[i].discard(e)
-        for e in add - self._edge_set:
-            self._edge_set.add(e)
-            for i in e[:2]:
-                self._edges_by_node.setdefault(i, set()).add(e)
-        self._edges_sorted = None
-
-    def _edges_of(self, node_id: int) -> set[tuple[int, int, str]]:
-        return set(self._edges_by_node.get(node_id, ()))
+        self._edges.replace(value)
 
     def _index_ready(self) -> BoxIndex | None:
         """The index (None without one), rebuilt when nodes were added around it (``persist.load_state`` fills
@@ -717,9 +697,9 @@ class Psgg:
         index = self._index_ready()
         if touched is not None and index is not None and local_edges.applies(self.p):
             remove, add = local_edges.refresh_near(touched=touched, dropped=self._dropped, nodes=self.nodes,
-                                                   visible=self.is_visible, index=index, edges_of=self._edges_of,
+                                                   visible=self.is_visible, index=index, edges_of=self._edges.of,
                                                    p=self.p)
-            self._change_edges(remove, add)
+            self._edges.change(remove, add)
             self._edge_node_ids.difference_update(self._dropped)
             for i in touched:
                 if i in self.nodes and self.is_visible(self.nodes[i]):

@@ -26,6 +26,44 @@ if TYPE_CHECKING:
 Edge = tuple[int, int, str]
 
 
+class EdgeSet:
+    """E_t with the edges of each node at hand (the refresh reads a few nodes' edges) and the sorted list built only
+    when read (a frame changes few edges)."""
+
+    def __init__(self) -> None:
+        self._all: set[Edge] = set()
+        self._by_node: dict[int, set[Edge]] = {}
+        self._sorted: list[Edge] | None = []
+
+    def sorted(self) -> list[Edge]:
+        """Every edge, sorted by relation then ids."""
+        if self._sorted is None:
+            self._sorted = sorted(self._all, key=lambda e: (e[2], e[0], e[1]))
+        return self._sorted
+
+    def replace(self, edges: list[Edge]) -> None:
+        """Hold exactly ``edges``."""
+        self._all, self._by_node = set(), {}
+        self.change(set(), set(edges))
+
+    def change(self, remove: set[Edge], add: set[Edge]) -> None:
+        """Remove ``remove`` and add ``add`` (an edge in both stays)."""
+        for e in remove - add:
+            if e in self._all:
+                self._all.discard(e)
+                for i in e[:2]:
+                    self._by_node[i].discard(e)
+        for e in add - self._all:
+            self._all.add(e)
+            for i in e[:2]:
+                self._by_node.setdefault(i, set()).add(e)
+        self._sorted = None
+
+    def of(self, node_id: int) -> set[Edge]:
+        """The edges with ``node_id`` at either end (a copy)."""
+        return set(self._by_node.get(node_id, ()))
+
+
 def applies(p: PsggParams) -> bool:
     """Whether the strong relations need meeting boxes (positive overlap thresholds); else every node is a
     candidate and only the scan is right."""
