@@ -7,8 +7,9 @@ intrinsics); each ray keeps only its first intersected node box (occlusion), and
 Exactness-preserving shortcuts, all vectorised (no per-ray Python loop):
 - a (candidate, node) pair is skipped when the node's box is out of range or outside the horizontal field of view;
 - of a candidate's lattice of rays, only those inside the image rectangle that bounds some surviving box's
-  projected corners are cast: a ray outside every such rectangle cannot hit any box. |R(v)| still counts the
-  whole lattice.
+  projected corners are cast (``union_cells``): a ray outside every such rectangle cannot hit any box. |R(v)| still
+  counts the whole lattice.
+- a ray's world direction is its direction at yaw 0 rotated about z (cameras differ only by yaw and position).
 Deviation (``enclosing_boxes_occlude=False``, the default): a box that contains another node's centre (a shelf
 around its objects) does not occlude; it is visible through rays that hit no other box. The paper's rule
 (every box occludes) is ``enclosing_boxes_occlude=True``.
@@ -66,6 +67,25 @@ def enclosing_mask(box_min: np.ndarray, box_max: np.ndarray, centers: np.ndarray
     return inside.any(axis=1)
 
 
+def union_cells(group: np.ndarray, k0: np.ndarray, k1: np.ndarray, j0: np.ndarray, j1: np.ndarray, *, n_groups: int,
+                grid_h: int, grid_w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cells (group, row, column) of the union of inclusive rectangles [j0, j1] x [k0, k1] on one grid_h x grid_w grid
+    per group, sorted (group, row, column). Every rectangle's cells are enumerated and marked on one boolean grid:
+    cheaper than a difference array over every group's whole grid when the rectangles cover a small part of it."""
+    width = k1 - k0 + 1
+    area = width * (j1 - j0 + 1)
+    rect = np.repeat(np.arange(len(area)), area)
+    offset = np.arange(len(rect)) - (np.cumsum(area) - area)[rect]
+    w = width[rect]
+    flat = (group[rect] * grid_h + j0[rect] + offset // w) * grid_w + k0[rect] + offset % w
+    mask = np.zeros(n_groups * grid_h * grid_w, dtype=bool)
+    mask[flat] = True
+    cell = np.flatnonzero(mask)
+    g, rest = np.divmod(cell, grid_h * grid_w)
+    row, col = np.divmod(rest, grid_w)
+    return g, row, col
+
+
 class _BoxScene:
     def __init__(self, box_min: np.ndarray, box_max: np.ndarray) -> None:
         n = len(box_min)
@@ -76,7 +96,7 @@ class _BoxScene:
 
     def first_hit(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(M, 6) rays -> (box index or -1, hit distance) per ray."""
-        out = self.scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32, copy=False)))
+        out = self.scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, dtype=np.float32)))
         t_hit = out["t_hit"].numpy()
         prim = out["primitive_ids"].numpy().astype(np.int64)
         hit = np.isfinite(t_hit)
@@ -118,6 +138,9 @@ class VisibilityModel:
         d = np.stack([(uu + 0.5 - intrinsics.cx) / intrinsics.fx, (vv + 0.5 - intrinsics.cy) / intrinsics.fy,
                       np.ones_like(uu)], axis=-1)
         self.ray_cam = d / np.linalg.norm(d, axis=-1, keepdims=True)  # unit directions, camera frame
+        # camera_rotations(yaw) = Rz(yaw) · camera_rotations(0): the ray directions at yaw 0, in world axes, need only
+        # a rotation about z per candidate (two products a ray instead of a 3x3 product).
+        self._ray_yaw0 = (self.ray_cam @ camera_rotations(np.zeros(1), camera_pitch_rad)[0].T).astype(np.float32)
         self.centers = (0.5 * (self.box_min + self.box_max)) if centers is None else np.asarray(centers, float)
         if self.n_nodes and not enclosing_boxes_occlude:
             self.enclosing = enclosing_mask(self.box_min, self.box_max, self.centers)
@@ -190,26 +213,20 @@ class VisibilityModel:
         pc, k0, k1, j0, j1 = pc[ok], k0[ok], k1[ok], j0[ok], j1[ok]
         if len(pc) == 0:
             return vis
-        # Paint the union of rectangles per candidate with a 2D difference array (one bincount, two cumsums).
         cands, local = np.unique(pc, return_inverse=True)
-        W1, H1 = gw + 1, gh + 1
-        base = local * (H1 * W1)
-        flat = np.concatenate([base + j0 * W1 + k0, base + j0 * W1 + k1 + 1,
-                               base + (j1 + 1) * W1 + k0, base + (j1 + 1) * W1 + k1 + 1])
-        weights = np.concatenate([np.ones_like(k0), -np.ones_like(k0), -np.ones_like(k0), np.ones_like(k0)])
-        diff = np.bincount(flat, weights=weights, minlength=len(cands) * H1 * W1).astype(np.int32)
-        diff = diff.reshape(len(cands), H1, W1)
-        np.cumsum(diff, axis=1, out=diff)
-        np.cumsum(diff, axis=2, out=diff)
-        mask = diff[:, :gh, :gw] > 0
-        ci, jj, kk = np.nonzero(mask)
+        ci, jj, kk = union_cells(local, k0, k1, j0, j1, n_groups=len(cands), grid_h=gh, grid_w=gw)
         counts = np.zeros(n_c * self.n_nodes, dtype=np.int64)
+        cos_yaw, sin_yaw = np.cos(yaw).astype(np.float32), np.sin(yaw).astype(np.float32)
         for s in range(0, len(ci), self.chunk_rays):
             c_loc = ci[s : s + self.chunk_rays]
             c_glob = cands[c_loc]
-            d_cam = self.ray_cam[jj[s : s + self.chunk_rays], kk[s : s + self.chunk_rays]]
-            d_world = np.matmul(R[c_glob], d_cam[:, :, None])[:, :, 0]
-            rays = np.concatenate([t[c_glob], d_world], axis=1)
+            d0 = self._ray_yaw0[jj[s : s + self.chunk_rays], kk[s : s + self.chunk_rays]]  # (M, 3), yaw 0
+            cy, sy = cos_yaw[c_glob], sin_yaw[c_glob]
+            rays = np.empty((len(c_glob), 6), np.float32)  # Open3D's layout: origin, direction
+            rays[:, :3] = t[c_glob]
+            rays[:, 3] = cy * d0[:, 0] - sy * d0[:, 1]
+            rays[:, 4] = sy * d0[:, 0] + cy * d0[:, 1]
+            rays[:, 5] = d0[:, 2]
             node = self._cast(rays)
             hit = node >= 0
             counts += np.bincount(c_glob[hit] * self.n_nodes + node[hit], minlength=n_c * self.n_nodes)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.geometry import PinholeIntrinsics, camera_pose
-from services.planner.visibility import VisibilityModel, camera_rotations, enclosing_mask
+from services.planner.visibility import VisibilityModel, camera_rotations, enclosing_mask, union_cells
 
 H_CAM = 1.0
 # 100x100 image, f = 100, stride 10: ray slopes (u + 0.5 - 50)/100 = -0.445, -0.345, ..., 0.455 (10 per axis).
@@ -92,3 +92,17 @@ def test_camera_rotations_match_common_geometry() -> None:
     for k, y in enumerate(yaws):
         T = camera_pose(x_m=0.0, y_m=0.0, yaw_rad=float(y), height_m=1.0, pitch_rad=0.3)
         np.testing.assert_allclose(R[k], T[:3, :3], atol=1e-12)
+
+
+def test_union_cells_matches_painting_each_rectangle() -> None:
+    rng = np.random.default_rng(3)
+    n_groups, h, w = 5, 7, 9
+    group = rng.integers(0, n_groups, 40)
+    j0, k0 = rng.integers(0, h, 40), rng.integers(0, w, 40)
+    j1, k1 = np.minimum(h - 1, j0 + rng.integers(0, 4, 40)), np.minimum(w - 1, k0 + rng.integers(0, 5, 40))
+    painted = np.zeros((n_groups, h, w), dtype=bool)
+    for g, a, b, c, d in zip(group, j0, j1, k0, k1, strict=True):
+        painted[g, a : b + 1, c : d + 1] = True
+    got = union_cells(group, k0, k1, j0, j1, n_groups=n_groups, grid_h=h, grid_w=w)
+    for axis_got, axis_want in zip(got, np.nonzero(painted), strict=True):
+        np.testing.assert_array_equal(axis_got, axis_want)
