@@ -83,6 +83,10 @@ class MissionError(RuntimeError):
     """A mission that could not run (services not up, planner silent)."""
 
 
+#: Graph parameters fitted for the simulated sensor on training scenes (the file says how).
+SIMULATED_GRAPH_PROFILE = Path(__file__).resolve().parents[1] / "services" / "graph" / "profiles" / "simulated.yaml"
+
+
 def config_env(args: argparse.Namespace) -> dict[str, dict[str, str]]:
     """Check ``--config [SERVICE=]PATH`` and an inherited ``SCOUT_CONFIG`` now (the file must exist and parse),
     and return the per-service ``SCOUT_CONFIG`` for the services; raises ``ConfigError`` naming the file."""
@@ -142,6 +146,9 @@ def _stack_options(args: argparse.Namespace, out_dir: Path, *, scene_name: str =
 
     scenario_path, vocabulary = _scenario(args.scenario)
     env = config_env(args)
+    if args.perception == "simulated" and "graph" not in env and not os.environ.get("SCOUT_CONFIG"):
+        # The graph parameters fitted for the simulated sensor; a --config file or SCOUT_CONFIG replaces them.
+        env["graph"] = {"SCOUT_CONFIG": str(SIMULATED_GRAPH_PROFILE)}
     # --belief / --sensor-errors, when given, by environment (which overrides a --config file's value); when not
     # given, the services' own configuration decides
     if getattr(args, "belief", None):

@@ -137,3 +137,26 @@ def test_config_files_go_to_every_service_or_to_one(tmp_path: Path, monkeypatch:
         config_env(argparse.Namespace(config=[str(broken)], connect=""))
     with pytest.raises(ValueError, match="with --connect"):
         config_env(argparse.Namespace(config=[str(common_file)], connect="tcp/10.0.0.1:7447"))
+
+
+def test_simulated_perception_gets_the_graph_parameters_fitted_for_it(tmp_path: Path,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    from common.config import load_config
+    from scout.cli import SIMULATED_GRAPH_PROFILE, _stack_options, build_parser
+    from services.graph.config import GraphConfig
+    from services.graph.params import PsggParams
+
+    monkeypatch.delenv("SCOUT_CONFIG", raising=False)
+    parser = build_parser()
+
+    def graph_env(*argv: str) -> dict[str, str]:
+        args = parser.parse_args(["run", "--scenario", "simple", *argv])
+        return _stack_options(args, tmp_path).extra_env.get("graph", {})
+
+    assert graph_env("--perception", "simulated")["SCOUT_CONFIG"] == str(SIMULATED_GRAPH_PROFILE)
+    fitted = load_config(GraphConfig, path=str(SIMULATED_GRAPH_PROFILE)).psgg
+    assert fitted.merge_fragment_with_existence and not PsggParams().merge_fragment_with_existence
+    assert "SCOUT_CONFIG" not in graph_env("--perception", "embedded")
+    own = tmp_path / "graph.yaml"
+    own.write_text("psgg: {tau: 20}\n")
+    assert graph_env("--perception", "simulated", "--config", f"graph={own}")["SCOUT_CONFIG"] == str(own)
