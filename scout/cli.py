@@ -325,7 +325,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     scenarios = list(by_name)
     command = "scout " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval"] else f"scout eval {args.seeds}"
     shown = scenarios if len(scenarios) <= 4 else f"{len(scenarios)} scenes ({spec})"
-    print(f"scout eval: {shown} x {methods} x seeds {seeds}, {args.perception} perception, "
+    perception = f"settings {args.settings}" if args.settings else f"{args.perception} perception"
+    print(f"scout eval: {shown} x {methods} x seeds {seeds}, {perception}, "
           f"cap {args.max_observations}; outputs in {out_dir}", flush=True)
 
     settings = eval_settings(args)
@@ -349,7 +350,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
                 stale = " (results.md there is from an earlier eval)" if (sub_dir / "results.md").exists() else ""
                 why = f"the running mission is marked interrupted and is not a trial; no results written{stale}"
                 return _report_failure(exc, prefix="scout eval", interrupted=why)
-            write_results(trials, sub_dir, perception=name if len(settings) > 1 else args.perception,
+            # a --settings run is labelled by its setting even when it names one (not by --perception's default)
+            write_results(trials, sub_dir, perception=name if args.settings else args.perception,
                           command=command, suite=args.suite or None)
             matrix[name] = trials
             if len(settings) == 1:
