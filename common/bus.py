@@ -543,8 +543,9 @@ class Node:
         return self._session
 
     # -- helpers --------------------------------------------------------------------------------------------------
-    def key(self, rel: str) -> str:
-        return K.full_key(self.bus.robot, rel)
+    def key(self, rel: str, robot: str | None = None) -> str:
+        """``scout/<robot>/<rel>``: this node's robot, or ``robot`` (a teammate's keys, for a shared graph)."""
+        return K.full_key(robot or self.bus.robot, rel)
 
     def count(self, name: str, n: int = 1) -> None:
         with self._lock:
@@ -623,16 +624,17 @@ class Node:
         return reply
 
     # -- pub/sub --------------------------------------------------------------------------------------------------
-    def publisher(self, rel: str, *, block: bool | None = None) -> TypedPublisher[Any]:
-        """Typed publisher on ``scout/<robot>/<rel>`` with the key's QoS (``KeySpec.block`` and ``priority``);
-        ``block`` overrides the congestion control."""
+    def publisher(self, rel: str, *, block: bool | None = None, robot: str | None = None) -> TypedPublisher[Any]:
+        """Typed publisher on ``scout/<robot>/<rel>`` (another robot's key with ``robot``) with the key's QoS
+        (``KeySpec.block`` and ``priority``); ``block`` overrides the congestion control."""
         spec = K.KEYS[rel]
-        pub = self.session.declare_publisher(self.key(rel), **_qos(spec, block=block))
+        pub = self.session.declare_publisher(self.key(rel, robot), **_qos(spec, block=block))
         self._entities.append(pub)
         return TypedPublisher(self, rel, spec.message, pub)
 
-    def subscribe(self, rel: str, callback: Callable[[Any], None]) -> None:
-        """Call ``callback(msg)`` on Zenoh's thread for every valid message on ``rel`` (keep it short)."""
+    def subscribe(self, rel: str, callback: Callable[[Any], None], *, robot: str | None = None) -> None:
+        """Call ``callback(msg)`` on Zenoh's thread for every valid message on ``rel`` (keep it short); ``robot``:
+        on that robot's key instead of this node's (a teammate's goals, a shared graph's inputs)."""
         spec = K.KEYS[rel]
 
         lossy = self.bus.drop_rate > 0 and rel in self.bus.drop_keys
@@ -646,7 +648,7 @@ class Node:
             if msg is not None:
                 self._guarded(f"sub.{rel}", callback, msg)
 
-        self._entities.append(self.session.declare_subscriber(self.key(rel), on_sample))
+        self._entities.append(self.session.declare_subscriber(self.key(rel, robot), on_sample))
 
     def subscribe_raw(self, rel_expr: str, callback: Callable[[str, bytes], None]) -> None:
         """Tap undecoded payloads on a robot-relative key expression (``**`` = everything): for recorders."""
@@ -681,11 +683,11 @@ class Node:
         self.subscribe(rel, put)
         return box
 
-    def queryable(self, rel: str, handler: Callable[[Any], Message | None]) -> None:
-        """Answer queries on ``rel``; ``handler(request_or_None)`` returns the reply message, None if unavailable,
-        or raises ``RequestError``. Every error is answered with an ``ErrorReply`` as the error reply's payload:
-        an undecodable or oversized request (its code, field and reason), ``unavailable``, ``rejected``,
-        ``internal``."""
+    def queryable(self, rel: str, handler: Callable[[Any], Message | None], *, robot: str | None = None) -> None:
+        """Answer queries on ``rel`` (on ``robot``'s key when given); ``handler(request_or_None)`` returns the reply
+        message, None if unavailable, or raises ``RequestError``. Every error is answered with an ``ErrorReply`` as
+        the error reply's payload: an undecodable or oversized request (its code, field and reason),
+        ``unavailable``, ``rejected``, ``internal``."""
         spec = K.KEYS[rel]
 
         def on_query(query: zenoh.Query) -> None:
@@ -703,7 +705,7 @@ class Node:
             else:
                 query.reply(query.key_expr, encode(reply))
 
-        self._entities.append(self.session.declare_queryable(self.key(rel), on_query))
+        self._entities.append(self.session.declare_queryable(self.key(rel, robot), on_query))
 
     def command(self, rel: str, handler: Callable[[Any], CommandReply]) -> None:
         """Take commands on a command key (``KeySpec.answers``) both ways, and answer every one of them with a
@@ -747,12 +749,13 @@ class Node:
         self._entities.append(self.session.declare_subscriber(self.key(rel), on_sample))
         self._entities.append(self.session.declare_queryable(self.key(rel), on_query))
 
-    def get(self, rel: str, *, timeout_s: float, request: Message | None = None) -> Any:
-        """Query ``rel`` and return the first valid reply, or None (logged) on timeout, error or no queryable."""
-        reply = self.query(rel, timeout_s=timeout_s, request=request)
+    def get(self, rel: str, *, timeout_s: float, request: Message | None = None, robot: str | None = None) -> Any:
+        """Query ``rel`` (``robot``'s key when given) and return the first valid reply, or None (logged) on timeout,
+        error or no queryable."""
+        reply = self.query(rel, timeout_s=timeout_s, request=request, robot=robot)
         return None if isinstance(reply, ErrorReply) else reply
 
-    def query(self, rel: str, *, timeout_s: float, request: Message | None = None) -> Any:
+    def query(self, rel: str, *, timeout_s: float, request: Message | None = None, robot: str | None = None) -> Any:
         """Query ``rel``: the first valid reply, else the service's ``ErrorReply`` when it answered with one (logged),
         else None (timeout, no queryable)."""
         spec = K.KEYS[rel]
@@ -762,7 +765,7 @@ class Node:
         while True:
             answered = False
             remaining = max(0.05, deadline - time.monotonic())
-            for reply in self.session.get(self.key(rel), payload=payload, timeout=remaining):
+            for reply in self.session.get(self.key(rel, robot), payload=payload, timeout=remaining):
                 answered = True
                 if reply.ok is None:
                     err = error_of_reply(reply)
@@ -785,6 +788,11 @@ class Node:
         return None
 
     # -- liveliness -----------------------------------------------------------------------------------------------
+    def declare_alive_for(self, robot: str) -> None:
+        """Also declare this service's liveliness token under another robot (a graph shared by a team serves each
+        robot's planner, which watches its own robot's tokens)."""
+        self._entities.append(self.session.liveliness().declare_token(K.alive_key(robot, self.service)))
+
     def alive_services(self, *, timeout_s: float = 1.0) -> set[str]:
         """Services whose liveliness token is present now."""
         prefix = K.alive_key(self.bus.robot, "")

@@ -212,7 +212,9 @@ class GraphService:
                                                         frames_integrated=self.core.frames_integrated,
                                                         version=self.version))
         self.latest = self._snapshot(frame_id=self.core.last_frame_id)
-        self.publisher = node.publisher(K.GRAPH_UPDATE)
+        # One publisher per robot the graph serves: a teammate's planner reads graph/update on its own keys.
+        self.publishers = [node.publisher(K.GRAPH_UPDATE)] + [node.publisher(K.GRAPH_UPDATE, robot=r)
+                                                              for r in cfg.team]
 
     # -- bus callbacks (zenoh threads: keep short) --------------------------------------------------------------
     def on_goal_result(self, result: GoalResult) -> None:
@@ -275,7 +277,11 @@ class GraphService:
     def _vocabulary(self, vocabulary_id: str) -> Vocab | None:
         if vocabulary_id in self.vocabs:
             return self.vocabs[vocabulary_id]
-        reply = self.node.get(K.VOCABULARY, timeout_s=self.cfg.vocabulary_timeout_s)
+        reply = None
+        for robot in (None, *self.cfg.team):  # own perception first; a teammate's may know the vocabulary instead
+            reply = self.node.get(K.VOCABULARY, timeout_s=self.cfg.vocabulary_timeout_s, robot=robot)
+            if reply is not None and reply.vocabulary_id == vocabulary_id:
+                break
         if reply is not None:
             try:
                 self.vocabs[reply.vocabulary_id] = vocab_from_message(reply)
@@ -323,7 +329,8 @@ class GraphService:
             write_atomic(self.state_file, state)  # before publishing: an announced frame is never lost
         with self.lock:
             self.latest = graph
-        self.publisher.put(graph)
+        for pub in self.publishers:
+            pub.put(graph)
         self.node.count("graph.frames_integrated")
         log.info("frame integrated", extra=kv(
             frame_id=msg.frame_id, version=graph.version, observations=len(msg.observations), nodes=len(graph.nodes),
@@ -339,14 +346,17 @@ def run(cfg: GraphConfig) -> None:
     """Run the graph service until SIGTERM/SIGINT."""
     with Node("graph", cfg.bus) as node:
         service = GraphService(cfg, node)
-        node.subscribe(K.GOAL_RESULT, service.on_goal_result)
-        node.subscribe(K.FRAME, service.on_frame)
-        node.subscribe(K.OBSERVATIONS, service.on_observations)
-        node.queryable(K.GRAPH_STATE, service.on_state)
-        node.queryable(K.GRAPH_QUERY, service.on_query)
+        for robot in (None, *cfg.team):  # a shared graph: every robot's inputs, every robot served
+            node.subscribe(K.GOAL_RESULT, service.on_goal_result, robot=robot)
+            node.subscribe(K.FRAME, service.on_frame, robot=robot)
+            node.subscribe(K.OBSERVATIONS, service.on_observations, robot=robot)
+            node.queryable(K.GRAPH_STATE, service.on_state, robot=robot)
+            node.queryable(K.GRAPH_QUERY, service.on_query, robot=robot)
+            if robot is not None:
+                node.declare_alive_for(robot)
         worker = threading.Thread(target=service.run_worker, name="graph-worker", daemon=True)
         worker.start()
-        log.info("graph service ready", extra=kv(nodes=len(service.core.nodes), version=service.version,
+        log.info("graph service ready", extra=kv(nodes=len(service.core.nodes), version=service.version, team=cfg.team,
                                                  tsdf=cfg.tsdf.enabled, state_dir=cfg.state_dir or None))
         # After a burst (a flood, an oversized payload) the freed receive buffers go back to the OS (common/memory.py).
         node.spin(tick=node_trimmer(node).tick)

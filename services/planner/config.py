@@ -73,6 +73,9 @@ class PlannerConfig:
     repeat_tolerance_yaw_rad: float = math.radians(6.0)
     check_sim_clearance: bool = True  # candidates pass the simulator's footprint test at the map's resolution
 
+    # -- beyond the paper: a team sharing one graph (services/planner/team.py) ---------------------------------------
+    team: list[str] = field(default_factory=list)  # the teammates' robot names: their pending goals are claimed
+
     # -- lawnmower baseline ---------------------------------------------------------------------------------------
     lawnmower_headings: int = 4  # headings per sweep position (some get fewer or more so the sweep fits the budget)
     lawnmower_spacing_m: float = 0.0  # lattice pitch, swept to exactly the budget; 0 = auto-fitted to the budget
@@ -119,5 +122,7 @@ class PlannerConfig:
             raise ValueError("lawnmower_spacing_m, startup_wait_s and unreachable_radius_m must be >= 0")
         if self.epistemic_threshold < 0 or self.repeat_tolerance_xy_m < 0 or self.repeat_tolerance_yaw_rad < 0:
             raise ValueError("epistemic_threshold, repeat_tolerance_xy_m and repeat_tolerance_yaw_rad must be >= 0")
+        if self.bus.robot in self.team or len(set(self.team)) != len(self.team):
+            raise ValueError(f"team must list other robots than {self.bus.robot!r}, each once, got {self.team}")
         if self.stall_exclusion_rad < 0 or self.stall_exclusion_rad > math.pi:
             raise ValueError("stall_exclusion_rad must be in [0, pi]")

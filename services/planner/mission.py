@@ -16,7 +16,9 @@ largest predicted ΔH at the chosen view, the "focus"):
 Frames that answer no goal of the mission (another peer publishing on ``sim/frame``) are not its observations: the
 mission counts the frames its own goals produced against the graph's ``frames_integrated`` since the mission
 started; a surplus means the graph holds views the mission did not ask for, and the mission then does not declare
-convergence on that graph (it runs to its cap or another end) and says so in a status event.
+convergence on that graph (it runs to its cap or another end) and says so in a status event. A team mission
+(``team``: robots sharing one graph, ``services/planner/team.py``) counts its teammates' announced frames as
+accounted for too, and scores with their pending views claimed.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from common.messages import BasePose, Goal, GoalResult, MissionStatus, Occupancy
 from services.planner.config import PlannerConfig
 from services.planner.grid import CoverageModel, PlanningGrid
 from services.planner.lawnmower import plan_sweep
+from services.planner.team import TeamBoard, decide_with_claims
 from services.planner.ugt import Decision, NodeSet, PlannerMemory, UGTPlanner, nodes_from_graph
 
 log = logging.getLogger("scout.planner.mission")
@@ -63,6 +66,7 @@ class Mission:
         graph: SceneGraph | None,
         first_goal_id: int = 1,
         clock: Callable[[], float] = time.time,
+        team: TeamBoard | None = None,
     ) -> None:
         if method not in ("scout", "lawnmower"):
             raise ValueError(f"unknown method {method!r}")
@@ -102,6 +106,11 @@ class Mission:
         self._own_frames = 0
         self._extra_frames_allowed = 0
         self.foreign_frames = 0  # frames in the graph that answer no goal of this mission (the largest count seen)
+        # Teammates sharing the graph: their frames since this mission started are accounted for, their achieved
+        # views join C_t and the poses looked from (``_sync_team``).
+        self.team = team
+        self._team_frames_at_start = team.frames if team is not None else 0
+        self._team_taken = 0
         self._build_map(occupancy)
 
     # -- map ------------------------------------------------------------------------------------------------------
@@ -241,6 +250,11 @@ class Mission:
             self._frames_at_start = graph.frames_integrated - self._own_frames  # lenient: all of it is ours
             return
         foreign = graph.frames_integrated - self._frames_at_start - self._own_frames - self._extra_frames_allowed
+        if self.team is not None:
+            # A teammate's goal result and the graph update of its frame travel separately: the update may come
+            # first, so a surplus is taken as it stands now instead of the largest ever seen.
+            foreign -= self.team.frames - self._team_frames_at_start
+            self.foreign_frames = min(self.foreign_frames, max(0, foreign))
         if foreign > self.foreign_frames:
             first = self.foreign_frames == 0
             self.foreign_frames = foreign
@@ -250,6 +264,18 @@ class Mission:
                            "declared on this graph")
             else:
                 log.info("more foreign frames in the graph", extra=kv(mission=self.mission_id, foreign=foreign))
+
+    def _sync_team(self) -> None:
+        """Take the teammates' views taken since the last call: their FOV joins C_t, their poses the poses already
+        looked from (the graph holds their bearings already)."""
+        if self.team is None:
+            return
+        views, self._team_taken = self.team.taken_since(self._team_taken)
+        for achieved, goal in views:
+            self.coverage.observe(achieved.x_m, achieved.y_m, achieved.yaw_rad)
+            for v in (achieved, goal):
+                if v is not None:
+                    self.memory.looked_from.append((v.x_m, v.y_m, v.yaw_rad))
 
     def entropy_stats(self) -> tuple[float, float]:
         H = self.nodes.entropy
@@ -286,7 +312,16 @@ class Mission:
         else:
             if self.nodes.n == 0 and self.step == 0:
                 self.event("graph is empty: geometric candidates only")
-            decision, why = self.planner.decide(self.nodes, self.pose[:2], self.memory)
+            if self.team is not None:
+                mate = self.team.converged_by(self.mission_id)
+                if mate is not None:
+                    self.finish(f"converged: {mate} declared convergence on the shared graph", converged=True)
+                    return None
+                self._sync_team()
+                decision, why = decide_with_claims(self.planner, self.nodes, self.pose[:2], self.memory,
+                                                   self.team.pending())
+            else:
+                decision, why = self.planner.decide(self.nodes, self.pose[:2], self.memory)
             if decision is None:
                 self.finish(why)
                 return None
@@ -411,6 +446,7 @@ class Mission:
 
     def end_step(self) -> MissionStatus:
         """Close the step: convergence and cap checks, then the step's status (done=True on the last one)."""
+        self._sync_team()
         converged = self.is_converged()
         stop_on_conv = self.method == "scout" or self.cfg.lawnmower_stop_on_convergence
         if converged and stop_on_conv:

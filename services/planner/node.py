@@ -36,6 +36,7 @@ from common.messages import (
 from common.service import service_main
 from services.planner.config import METHODS, PlannerConfig
 from services.planner.mission import Mission, run_mission
+from services.planner.team import TeamBoard, View
 
 log = logging.getLogger("scout.planner")
 
@@ -229,6 +230,12 @@ class PlannerService:
         node.subscribe(K.GRAPH_UPDATE, lambda g: self.updates.put(g.frame_id, g))
         node.command(K.MISSION_COMMAND, self._on_command)  # every command answered with a CommandReply
         node.watch_alive(self._on_alive)
+        # Teammates sharing the graph: their goals (pending views) and goal results (views taken) on their keys.
+        self.team = TeamBoard() if cfg.team else None
+        for mate in cfg.team:
+            node.subscribe(K.GOAL, lambda g, r=mate: self._on_team_goal(r, g), robot=mate)
+            node.subscribe(K.GOAL_RESULT, lambda res, r=mate: self._on_team_result(r, res), robot=mate)
+            node.subscribe(K.MISSION_STATUS, lambda st, r=mate: self._on_team_status(r, st), robot=mate)
         self.io = BusMissionIO(node, cfg, self.goal_pub, self.status_pub, self.results, self.updates, self.abort,
                                self._restarts, self._restarts_lock)
         self.worker = threading.Thread(target=self._work, name="planner-mission", daemon=True)
@@ -240,6 +247,20 @@ class PlannerService:
         self.abort.set()  # a start or a stop ends the running mission
         self.commands.put(cmd)
         return CommandReply(mission_id=cmd.mission_id, command=cmd.command, accepted=True, stamp_s=time.time())
+
+    def _on_team_goal(self, robot: str, goal: Goal) -> None:
+        if self.team is not None:
+            self.team.on_goal(robot, goal.goal_id, View(goal.x_m, goal.y_m, goal.yaw_rad))
+
+    def _on_team_result(self, robot: str, result: GoalResult) -> None:
+        if self.team is not None:
+            p = result.base_pose
+            self.team.on_result(robot, result.goal_id, frame_id=result.frame_id,
+                                achieved=View(p.x_m, p.y_m, p.yaw_rad))
+
+    def _on_team_status(self, robot: str, status: MissionStatus) -> None:
+        if self.team is not None:
+            self.team.on_status(robot, status.mission_id, done=status.done, converged=status.converged)
 
     def _on_alive(self, service: str, alive: bool) -> None:
         if service not in ("sim", "graph", "perception"):
@@ -323,7 +344,7 @@ class PlannerService:
         graph = self.node.get(K.GRAPH_STATE, timeout_s=self.cfg.fetch_timeout_s)
         self.results.clear()
         mission = Mission(self.cfg, mission_id=cmd.mission_id, method=cmd.method, max_steps=cmd.max_observations,
-                          occupancy=occ, robot=robot, graph=graph, first_goal_id=self._next_goal_id)
+                          occupancy=occ, robot=robot, graph=graph, first_goal_id=self._next_goal_id, team=self.team)
         resume, self._resume = self._resume, None
         if resume is not None and resume.get("mission_id") == cmd.mission_id:
             try:

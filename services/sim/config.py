@@ -29,6 +29,14 @@ class SimConfig:
     # Seconds every goal takes before the sim moves the base and renders: a stand-in for a real base's driving
     # (benchmarks pace a fleet with it, bench/fleet.py). 0 = teleport at once, as in the paper's simulation.
     drive_time_s: float = 0.0
+    # A team of robots in one scene (one sim each, same world): robot k of n uses offset k and stride n, so that
+    # the frame ids a shared graph receives are unique across the team.
+    frame_id_offset: int = 0
+    frame_id_stride: int = 1
+    # Where this robot starts instead of the scene's start pose (all three, or none).
+    start_x_m: float | None = None
+    start_y_m: float | None = None
+    start_yaw_rad: float | None = None
 
     def __post_init__(self) -> None:
         if self.renderer not in ("auto", "egl", "tiny"):
@@ -47,5 +55,11 @@ class SimConfig:
             raise ValueError(f"map_resolution_m must be positive, got {self.map_resolution_m}")
         if not self.scenario.strip():
             raise ValueError("scenario must name a scene or a file")
+        if self.frame_id_stride < 1 or not 0 <= self.frame_id_offset < self.frame_id_stride:
+            raise ValueError(f"frame ids need 0 <= frame_id_offset < frame_id_stride, got {self.frame_id_offset} "
+                             f"and {self.frame_id_stride}")
+        starts = (self.start_x_m, self.start_y_m, self.start_yaw_rad)
+        if any(v is not None for v in starts) and not all(v is not None and math.isfinite(v) for v in starts):
+            raise ValueError("start_x_m, start_y_m and start_yaw_rad go together and must be finite")
         if self.map_file is not None and not self.map_file.strip():
             self.map_file = None

@@ -22,18 +22,24 @@ class Step:
 class Simulator:
     """Robot state on a ``World``: the base pose, the frame counter, and goal handling.
 
-    Frame ids increment from 0 over the frames actually rendered; an unreachable goal renders nothing and leaves
-    the base where it was.
+    Frame ids increment from ``frame_id_offset`` in steps of ``frame_id_stride`` over the frames actually
+    rendered (0, 1, 2, ... by default); an unreachable goal renders nothing and leaves the base where it was. A
+    team whose robots feed one graph gives robot k of n offset k and stride n, so that frame ids stay unique across
+    the team and still grow with time (the graph's frame cache relies on both).
     """
 
     def __init__(self, world: World, occupancy: OccupancyMap, *, tolerance_xy_m: float, tolerance_yaw_rad: float,
-                 seed: int, publish_segmentation: bool) -> None:
+                 seed: int, publish_segmentation: bool, frame_id_offset: int = 0, frame_id_stride: int = 1) -> None:
+        if frame_id_offset < 0 or frame_id_stride < 1 or frame_id_offset >= frame_id_stride:
+            raise ValueError(f"frame ids need 0 <= offset < stride, got offset {frame_id_offset}, "
+                             f"stride {frame_id_stride}")
         self.world = world
         self.occupancy = occupancy
         self.nav = Navigator(occupancy, footprint_radius_m=world.scenario.robot.footprint_radius_m,
                              tolerance_xy_m=tolerance_xy_m, tolerance_yaw_rad=tolerance_yaw_rad, seed=seed)
         self.pose: BasePose = world.start_pose
-        self.next_frame_id = 0
+        self.next_frame_id = frame_id_offset
+        self.frame_id_stride = frame_id_stride
         self.publish_segmentation = publish_segmentation
 
     def state(self) -> dict[str, float | int]:
@@ -61,7 +67,7 @@ class Simulator:
         frame = Frame(frame_id=self.next_frame_id, goal_id=goal_id, stamp_s=time.time(), T_world_cam=r.T_world_cam,
                       intrinsics=r.intrinsics, rgb=r.rgb, depth=r.depth,
                       segmentation=r.segmentation if self.publish_segmentation else None)
-        self.next_frame_id += 1
+        self.next_frame_id += self.frame_id_stride
         return frame
 
     def handle_goal(self, goal: Goal) -> Step:

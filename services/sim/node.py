@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -114,6 +115,11 @@ class _GoalServer:
 def run(cfg: SimConfig) -> None:
     """Build the world and serve it until SIGTERM/SIGINT. Raises ScenarioError/MapError on bad input files."""
     scenario = load_scenario(cfg.scenario)
+    if cfg.start_x_m is not None and cfg.start_y_m is not None and cfg.start_yaw_rad is not None:
+        # a teammate's own start in the same scene; checked against the map below like the scene's
+        robot_spec = dataclasses.replace(scenario.robot, start_x_m=cfg.start_x_m, start_y_m=cfg.start_y_m,
+                                         start_yaw_rad=cfg.start_yaw_rad)
+        scenario = dataclasses.replace(scenario, robot=robot_spec)
     occupancy = load_ros_map(cfg.map_file) if cfg.map_file else None
     world = World.from_scenario(scenario, renderer=cfg.renderer, width=cfg.width, height=cfg.height)  # type: ignore[arg-type]
     try:
@@ -126,7 +132,8 @@ def run(cfg: SimConfig) -> None:
         if occupancy is None:
             occupancy = world.occupancy_map(cfg.map_resolution_m)
         sim = Simulator(world, occupancy, tolerance_xy_m=cfg.tolerance_xy_m, tolerance_yaw_rad=cfg.tolerance_yaw_rad,
-                        seed=cfg.seed, publish_segmentation=cfg.publish_segmentation)
+                        seed=cfg.seed, publish_segmentation=cfg.publish_segmentation,
+                        frame_id_offset=cfg.frame_id_offset, frame_id_stride=cfg.frame_id_stride)
         start = world.start_pose
         problem = sim.nav.start_problem(start.x_m, start.y_m)
         if problem:
