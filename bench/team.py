@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from scout.cli import _scenario
 from scout.evaluation.metrics import score_graph
-from scout.team import TeamOptions, distinct_views, run_team
+from scout.team import TeamOptions, repeated_views, run_team
 
 
 def run_one(scenario: str, robots: int, seed: int, args: argparse.Namespace) -> dict[str, object]:
@@ -45,9 +45,7 @@ def run_one(scenario: str, robots: int, seed: int, args: argparse.Namespace) -> 
         score = score_graph(res.graph, res.truth)
         row.update(node_f1=round(score.nodes.f1, 4), edge_f1=round(score.edges.f1, 4), nodes=len(res.graph.nodes),
                    frames_integrated=res.graph.frames_integrated)
-    names = res.robots
-    row["goals_distinct"] = all(distinct_views(res.goals[a], res.goals[b]) for i, a in enumerate(names)
-                                for b in names[i + 1:])
+    row["goals_repeating_a_teammates"] = repeated_views(res.goals)
     print(f"{robots} robot(s), seed {seed}: converged {res.converged}, observations {obs} (total {row['total']}), "
           f"node F1 {row.get('node_f1')}, edge F1 {row.get('edge_f1')}, {row['wall_s']} s", flush=True)
     return row

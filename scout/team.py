@@ -223,12 +223,19 @@ def _alive(node: Node, robot: str) -> set[str]:
     return found
 
 
-def distinct_views(goals: list[Goal], others: list[Goal], *, tol_xy_m: float = 0.1,
-                   tol_yaw_rad: float = math.radians(6.0)) -> bool:
+def repeated_views(goals: dict[str, list[Goal]], *, tol_xy_m: float = 0.1,
+                   tol_yaw_rad: float = math.radians(6.0)) -> int:
+    """How many goals repeat another robot's goal within the sim's pose tolerance (at any time in the run)."""
+    robots = list(goals)
+    n = 0
+    for i, a in enumerate(robots):
+        for g in goals[a]:
+            n += any(math.hypot(g.x_m - o.x_m, g.y_m - o.y_m) <= tol_xy_m
+                     and abs(math.remainder(g.yaw_rad - o.yaw_rad, math.tau)) <= tol_yaw_rad
+                     for b in robots[:i] for o in goals[b])
+    return n
+
+
+def distinct_views(goals: list[Goal], others: list[Goal]) -> bool:
     """Whether no goal in ``goals`` repeats one in ``others`` within the sim's pose tolerance."""
-    for g in goals:
-        for o in others:
-            if (math.hypot(g.x_m - o.x_m, g.y_m - o.y_m) <= tol_xy_m
-                    and abs(math.remainder(g.yaw_rad - o.yaw_rad, math.tau)) <= tol_yaw_rad):
-                return False
-    return True
+    return repeated_views({"a": goals, "b": others}) == 0

@@ -22,6 +22,7 @@ the team finish). ``TeamBoard`` is what the planner node fills from the teammate
 from __future__ import annotations
 
 import threading
+from collections import OrderedDict
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -30,6 +31,9 @@ import numpy as np
 
 from services.planner.grid import CoverageModel
 from services.planner.ugt import Decision, NodeSet, PlannerMemory, UGTPlanner
+
+#: Goals remembered per teammate to pair a late goal result with the goal it answers.
+RECENT_GOALS = 8
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,9 @@ class TeamBoard:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._pending: dict[str, tuple[int, View]] = {}  # robot -> (goal id, goal view)
+        # robot -> its recent goals by id: a result may arrive after the robot's next goal (they travel on different
+        # keys from different processes), and the goal asked for still belongs to the view taken
+        self._recent: dict[str, OrderedDict[int, View]] = {}
         # (achieved pose, goal pose asked for) of teammates' goals that produced a frame, in arrival order
         self._taken: list[tuple[View, View | None]] = []
         self._frames = 0  # how many teammate frames were announced (their goal results with a frame id)
@@ -58,14 +65,18 @@ class TeamBoard:
         """A teammate published a goal: it will look from ``view`` next (replaces its previous pending goal)."""
         with self._lock:
             self._pending[robot] = (goal_id, view)
+            recent = self._recent.setdefault(robot, OrderedDict())
+            recent[goal_id] = view
+            while len(recent) > RECENT_GOALS:
+                recent.popitem(last=False)
 
     def on_result(self, robot: str, goal_id: int, *, frame_id: int, achieved: View) -> None:
         """A teammate's goal ended: no longer pending; a frame (``frame_id >= 0``) means ``achieved`` was looked
         from and the shared graph will integrate that frame."""
         with self._lock:
-            goal = None
             if robot in self._pending and self._pending[robot][0] == goal_id:
-                goal = self._pending.pop(robot)[1]
+                del self._pending[robot]
+            goal = self._recent.get(robot, OrderedDict()).pop(goal_id, None)
             if frame_id >= 0:
                 self._taken.append((achieved, goal))
                 self._frames += 1

@@ -114,10 +114,12 @@ def test_board_keeps_pending_goals_until_their_result() -> None:
     assert board.pending() == [A, B]
     board.on_result("robot1", 6, frame_id=4, achieved=A)  # an older goal's result: goal 7 is still pending
     assert board.pending() == [A, B]
+    assert board.taken_since(0) == ([(A, None)], 1)  # goal 6 was never heard of: the achieved pose only
     board.on_result("robot1", 7, frame_id=-1, achieved=A)  # refused: nothing was looked from
     assert board.pending() == [B] and board.frames == 1
+    board.on_goal("robot2", 4, A)  # robot2's next goal came before the result of goal 3
     board.on_result("robot2", 3, frame_id=9, achieved=B)
-    assert board.pending() == [] and board.frames == 2
+    assert board.pending() == [A] and board.frames == 2
     views, index = board.taken_since(0)
     assert views == [(A, None), (B, B)] and index == 2 and board.taken_since(index) == ([], 2)
     board.on_status("robot2", "m", done=True, converged=False)

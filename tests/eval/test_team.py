@@ -1,0 +1,41 @@
+"""Two robots in one scene over real processes: one graph integrates both robots' frames, and each planner claims
+its teammate's pending view (scout.team; the rule itself is tested in tests/planner/test_team.py)."""
+
+from __future__ import annotations
+
+import uuid
+from pathlib import Path
+
+from scout.cli import _scenario
+from scout.team import TeamOptions, distinct_views, run_team, team_starts
+
+
+def test_team_starts_are_apart_and_the_first_is_the_scenes() -> None:
+    path, _ = _scenario("simple")
+    one, three = team_starts(path, 1), team_starts(path, 3)
+    assert three[0] == one[0]
+    xy = [(x, y) for x, y, _ in three]
+    assert all(((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2) ** 0.5 > 1.0 for i, a in enumerate(xy) for b in xy[i + 1:])
+
+
+def test_two_robots_feed_one_graph_and_take_different_views(tmp_path: Path) -> None:
+    path, vocabulary = _scenario("simple")
+    opts = TeamOptions(scenario_path=path, vocabulary=vocabulary, robots=2, max_observations=3,
+                       namespace=f"t-{uuid.uuid4().hex[:8]}", out_dir=tmp_path, log_level="INFO")
+    res = run_team(opts, start_timeout_s=150.0, idle_timeout_s=60.0)
+    obs = res.observations()
+    assert set(obs) == {"robot0", "robot1"}
+    assert all(st is not None and st.done for st in res.final.values()), res.final
+    assert all(n >= 1 for n in obs.values()), obs
+    # one graph holds every frame of both robots (robot0's frame ids are even, robot1's odd: none collided)
+    assert res.graph is not None and res.graph.frames_integrated == sum(obs.values()), (res.graph, obs)
+    log = (tmp_path / "logs" / "graph.log").read_text()
+    integrated = [int(w.split("=", 1)[1]) for w in log.split() if w.startswith("frame_id=")]
+    assert {f % 2 for f in integrated} == {0, 1}
+    # the planners heard each other: a later goal was scored with the teammate's pending view claimed
+    goals = res.goals
+    assert any("team_claims" in g.scores for r in goals for g in goals[r]), goals
+    assert distinct_views(goals["robot0"], goals["robot1"])
+    # neither planner took its teammate's frames for foreign ones
+    for r in ("robot0", "robot1"):
+        assert "answer no goal" not in (tmp_path / "logs" / f"planner-{r}.log").read_text()
