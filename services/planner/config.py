@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from common import keys as K
 from common.bus import BusConfig
 
 METHODS = ("scout", "lawnmower")
@@ -122,6 +123,8 @@ class PlannerConfig:
             raise ValueError("lawnmower_spacing_m, startup_wait_s and unreachable_radius_m must be >= 0")
         if self.epistemic_threshold < 0 or self.repeat_tolerance_xy_m < 0 or self.repeat_tolerance_yaw_rad < 0:
             raise ValueError("epistemic_threshold, repeat_tolerance_xy_m and repeat_tolerance_yaw_rad must be >= 0")
+        for robot in self.team:
+            K.full_key(robot, "x")  # validates the name
         if self.bus.robot in self.team or len(set(self.team)) != len(self.team):
             raise ValueError(f"team must list other robots than {self.bus.robot!r}, each once, got {self.team}")
         if self.stall_exclusion_rad < 0 or self.stall_exclusion_rad > math.pi:

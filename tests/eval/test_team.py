@@ -8,12 +8,14 @@ from pathlib import Path
 
 from scout.cli import _scenario
 from scout.team import TeamOptions, distinct_views, run_team, team_starts
+from services.sim.scenario import load_scenario
 
 
 def test_team_starts_are_apart_and_the_first_is_the_scenes() -> None:
     path, _ = _scenario("simple")
-    one, three = team_starts(path, 1), team_starts(path, 3)
-    assert three[0] == one[0]
+    robot = load_scenario(str(path)).robot
+    three = team_starts(path, 3)
+    assert three[0] == (robot.start_x_m, robot.start_y_m, robot.start_yaw_rad)
     xy = [(x, y) for x, y, _ in three]
     assert all(((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2) ** 0.5 > 1.0 for i, a in enumerate(xy) for b in xy[i + 1:])
 

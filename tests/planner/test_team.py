@@ -151,3 +151,13 @@ def test_teammates_frames_are_accounted_for_and_their_views_cover() -> None:
     board.on_status("robot1", "m", done=True, converged=True)
     assert with_team.next_goal() is None and with_team.done and with_team.converged
     assert "robot1 declared convergence" in with_team.reason
+
+
+@pytest.mark.parametrize("team", [["robot0"], ["robot1", "robot1"], ["bad/name"]])
+def test_a_team_lists_other_robots_each_once(team: list[str]) -> None:
+    from services.graph.config import GraphConfig
+
+    with pytest.raises(ValueError):
+        GraphConfig(team=team)
+    with pytest.raises(ValueError):
+        PlannerConfig(team=team)
