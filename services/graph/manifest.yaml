@@ -17,6 +17,7 @@ queryables:
 env:
   SCOUT_CONFIG: YAML/JSON file with GraphConfig fields
   SCOUT_STATE_DIR: folder for the persisted graph ("" = none)
+  SCOUT_TEAM: other robots sharing this graph, comma-separated (their frames, observations and goal results are integrated; graph/update, graph/state, graph/query and the liveliness token also under their keys)
   SCOUT_PSGG__<FIELD>: association / belief / edge / merge parameters, e.g. SCOUT_PSGG__TAU=20
   SCOUT_TSDF__<FIELD>: TSDF parameters, e.g. SCOUT_TSDF__ENABLED=false
   SCOUT_BUS__<FIELD>: bus (mode, connect, listen, robot, namespace, ...)

@@ -28,5 +28,6 @@ env:
   SCOUT_MAX_OBSERVATIONS: observation cap (autostart; default 50)
   SCOUT_W_CERT / SCOUT_W_COV: score weights (must sum to 1)
   SCOUT_ADAPTIVE: beyond-the-paper stall handling (true/false)
+  SCOUT_TEAM: teammates sharing the graph, comma-separated: their planner/goal, sim/goal_result and mission/status are read on their keys (docs/planner.md)
   SCOUT_GOAL_TIMEOUT_S / SCOUT_GRAPH_TIMEOUT_S: waits before the logged fallbacks
   SCOUT_STATE_DIR: folder where the running mission is persisted (mission_state.json); a restarted planner resumes it

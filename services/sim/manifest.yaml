@@ -17,6 +17,8 @@ env:
   SCOUT_SCENARIO: scene name under scenarios/ or a path (default challenging)
   SCOUT_RENDERER: auto | egl | tiny (default auto)
   SCOUT_WIDTH / SCOUT_HEIGHT: image size override
+  SCOUT_FRAME_ID_OFFSET / SCOUT_FRAME_ID_STRIDE: robot k of a team of n sharing one graph uses k / n (ids k, k + n, ...)
+  SCOUT_START_X_M / SCOUT_START_Y_M / SCOUT_START_YAW_RAD: a start pose instead of the scene's (all three)
   SCOUT_PUBLISH_SEGMENTATION: 0/1 (default 0)
   SCOUT_TOLERANCE_XY_M: default 0.10
   SCOUT_TOLERANCE_YAW_RAD: default 0.1047 (6 degrees)
