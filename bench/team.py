@@ -71,13 +71,18 @@ def main() -> None:
     for n in sizes:
         if n == 1:
             continue
-        ratios = []
+        # per seed: the team's largest per-robot count over one robot's count; when one robot hit the cap without
+        # converging, its count is at least the cap and the ratio at most team / cap (an upper bound)
+        ratios, bounds = [], []
         for s in seeds:
             one = next((r for r in rows if r["robots"] == 1 and r["seed"] == s), None)
             team = next((r for r in rows if r["robots"] == n and r["seed"] == s), None)
-            if one and team and one["converged"] and team["converged"]:
-                ratios.append(team["max_per_robot"] / one["total"])  # type: ignore[operator]
+            if not (one and team and team["converged"]):
+                continue
+            (ratios if one["converged"] else bounds).append(
+                team["max_per_robot"] / one["total"])  # type: ignore[operator]
         summary[f"ratio_{n}"] = round(sum(ratios) / len(ratios), 3) if ratios else None
+        summary[f"ratio_{n}_at_most"] = [round(b, 3) for b in bounds]  # seeds where one robot did not converge
     print(json.dumps(summary))
 
 

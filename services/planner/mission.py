@@ -334,6 +334,8 @@ class Mission:
             if decision.focus_node_id is not None:
                 reason += f"; mainly resolves node {decision.focus_node_id}"
             scores = {**scores, **{f"t_{k}_ms": 1000.0 * v for k, v in decision.timings_s.items()}}
+            if self.team is not None:
+                scores["team_views_taken"] = float(self._team_taken)  # teammates' views heard of so far
         goal = Goal(goal_id=self._next_goal_id, x_m=x, y_m=y, yaw_rad=yaw, kind=kind, reason=reason,
                     scores=scores, stamp_s=self.clock())
         self._next_goal_id += 1

@@ -34,9 +34,10 @@ def test_two_robots_feed_one_graph_and_take_different_views(tmp_path: Path) -> N
     log = (tmp_path / "logs" / "graph.log").read_text()
     integrated = [int(w.split("=", 1)[1]) for w in log.split() if w.startswith("frame_id=")]
     assert {f % 2 for f in integrated} == {0, 1}
-    # the planners heard each other: a later goal was scored with the teammate's pending view claimed
+    # each planner heard its teammate's views before its last decision (when a claim was pending at a decision is
+    # up to timing: the claim rule itself is tested in tests/planner/test_team.py)
     goals = res.goals
-    assert any("team_claims" in g.scores for r in goals for g in goals[r]), goals
+    assert all(goals[r] and goals[r][-1].scores.get("team_views_taken", 0.0) >= 1.0 for r in goals), goals
     assert distinct_views(goals["robot0"], goals["robot1"])
     # neither planner took its teammate's frames for foreign ones
     for r in ("robot0", "robot1"):
