@@ -37,7 +37,7 @@ from common.messages import BasePose, Goal, GoalResult, MissionStatus, Occupancy
 from services.planner.config import PlannerConfig
 from services.planner.grid import CoverageModel, PlanningGrid
 from services.planner.lawnmower import plan_sweep
-from services.planner.team import TeamBoard, decide_with_claims
+from services.planner.team import TeamBoard, View, decide_with_claims
 from services.planner.ugt import Decision, NodeSet, PlannerMemory, UGTPlanner, nodes_from_graph
 
 log = logging.getLogger("scout.planner.mission")
@@ -111,6 +111,7 @@ class Mission:
         self.team = team
         self._team_frames_at_start = team.frames if team is not None else 0
         self._team_taken = 0
+        self._team_waiting: list[tuple[int, View]] = []  # teammates' views whose frame the held graph lacks yet
         self._build_map(occupancy)
 
     # -- map ------------------------------------------------------------------------------------------------------
@@ -265,17 +266,28 @@ class Mission:
             else:
                 log.info("more foreign frames in the graph", extra=kv(mission=self.mission_id, foreign=foreign))
 
-    def _sync_team(self) -> None:
-        """Take the teammates' views taken since the last call: their FOV joins C_t, their poses the poses already
-        looked from (the graph holds their bearings already)."""
+    def _sync_team(self) -> list[View]:
+        """Take the teammates' views taken since the last call: their poses join the poses already looked from; a
+        view's FOV joins C_t once the graph this mission holds integrated its frame. Returns the views still
+        waiting for that (scored as claims meanwhile)."""
         if self.team is None:
-            return
+            return []
         views, self._team_taken = self.team.taken_since(self._team_taken)
-        for achieved, goal in views:
-            self.coverage.observe(achieved.x_m, achieved.y_m, achieved.yaw_rad)
+        for frame_id, achieved, goal in views:
+            self._team_waiting.append((frame_id, achieved))
             for v in (achieved, goal):
                 if v is not None:
                     self.memory.looked_from.append((v.x_m, v.y_m, v.yaw_rad))
+        held = self.graph.version if self.graph is not None else -1
+        waiting = []
+        for frame_id, v in self._team_waiting:
+            version = self.team.integrated_in(frame_id)
+            if version is not None and version <= held:
+                self.coverage.observe(v.x_m, v.y_m, v.yaw_rad)
+            else:
+                waiting.append((frame_id, v))
+        self._team_waiting = waiting
+        return [v for _f, v in waiting]
 
     def entropy_stats(self) -> tuple[float, float]:
         H = self.nodes.entropy
@@ -317,9 +329,9 @@ class Mission:
                 if mate is not None:
                     self.finish(f"converged: {mate} declared convergence on the shared graph", converged=True)
                     return None
-                self._sync_team()
+                not_in_graph = self._sync_team()
                 decision, why = decide_with_claims(self.planner, self.nodes, self.pose[:2], self.memory,
-                                                   self.team.pending())
+                                                   self.team.pending() + not_in_graph)
             else:
                 decision, why = self.planner.decide(self.nodes, self.pose[:2], self.memory)
             if decision is None:

@@ -224,14 +224,15 @@ class PlannerService:
         self._seen_alive: dict[str, bool] = {}
         self._next_goal_id = int(time.time() * 1000) % 1_000_000_000  # unique across planner restarts
         self._resume: dict[str, object] | None = None  # the persisted running mission, taken over at start-up
+        # Teammates sharing the graph: their goals (pending views) and goal results (views taken) on their keys, and
+        # which frames the shared graph integrated (before any subscription can call back into it).
+        self.team = TeamBoard() if cfg.team else None
         self.goal_pub = node.publisher(K.GOAL)
         self.status_pub = node.publisher(K.MISSION_STATUS)
         node.subscribe(K.GOAL_RESULT, lambda r: self.results.put(r.goal_id, r))
-        node.subscribe(K.GRAPH_UPDATE, lambda g: self.updates.put(g.frame_id, g))
+        node.subscribe(K.GRAPH_UPDATE, self._on_graph_update)
         node.command(K.MISSION_COMMAND, self._on_command)  # every command answered with a CommandReply
         node.watch_alive(self._on_alive)
-        # Teammates sharing the graph: their goals (pending views) and goal results (views taken) on their keys.
-        self.team = TeamBoard() if cfg.team else None
         for mate in cfg.team:
             node.subscribe(K.GOAL, lambda g, r=mate: self._on_team_goal(r, g), robot=mate)
             node.subscribe(K.GOAL_RESULT, lambda res, r=mate: self._on_team_result(r, res), robot=mate)
@@ -247,6 +248,11 @@ class PlannerService:
         self.abort.set()  # a start or a stop ends the running mission
         self.commands.put(cmd)
         return CommandReply(mission_id=cmd.mission_id, command=cmd.command, accepted=True, stamp_s=time.time())
+
+    def _on_graph_update(self, graph: SceneGraph) -> None:
+        self.updates.put(graph.frame_id, graph)
+        if self.team is not None:  # which frames the shared graph holds: a teammate's view covers once it is in
+            self.team.on_graph_update(graph.frame_id, graph.version)
 
     def _on_team_goal(self, robot: str, goal: Goal) -> None:
         if self.team is not None:

@@ -8,8 +8,10 @@ planner keeps its own C_t). The rule, in the paper's own terms:
 * a teammate's pending view v' is treated as already taken: for every node o_i that v' sees (Vis(v',i) > 0 in this
   planner's ray casting), the bearing θ(v',i) joins H_i before scoring, so Nov(v,i) = 0 at that bearing and rises
   to its peak θ* away from it; and FOV(v') joins C_t, so S_cov counts only cells nobody is about to cover;
-* a teammate's achieved view (its goal result with a frame) joins C_t for good (its bearings are in the graph
-  already), and it and the goal asked for join the repeat exclusion of poses already looked from;
+* a teammate's achieved view (its goal result with a frame) joins the repeat exclusion of poses already looked
+  from at once (with the goal asked for), and C_t for good once the graph this planner holds has integrated its
+  frame (until then it is scored as a claim): coverage must not run ahead of the graph the convergence rule is
+  checked on (four robots' first views cover most of a room before the graph holds any of them);
 * the team has converged when the shared graph meets the convergence rule: a teammate that declared convergence
   in the same mission (``mission/status`` done and converged) ends this robot's mission too.
 
@@ -34,6 +36,8 @@ from services.planner.ugt import Decision, NodeSet, PlannerMemory, UGTPlanner
 
 #: Goals remembered per teammate to pair a late goal result with the goal it answers.
 RECENT_GOALS = 8
+#: Integrated frame ids remembered (a teammate's result may arrive after the graph update of its frame).
+INTEGRATED_MEMORY = 4096
 
 
 @dataclass(frozen=True)
@@ -56,8 +60,10 @@ class TeamBoard:
         # robot -> its recent goals by id: a result may arrive after the robot's next goal (they travel on different
         # keys from different processes), and the goal asked for still belongs to the view taken
         self._recent: dict[str, OrderedDict[int, View]] = {}
-        # (achieved pose, goal pose asked for) of teammates' goals that produced a frame, in arrival order
-        self._taken: list[tuple[View, View | None]] = []
+        # (frame id, achieved pose, goal pose asked for) of teammates' goals that produced a frame, in arrival order
+        self._taken: list[tuple[int, View, View | None]] = []
+        # frame id -> version of the graph update that integrated it (any robot's frame; bounded)
+        self._integrated: OrderedDict[int, int] = OrderedDict()
         self._frames = 0  # how many teammate frames were announced (their goal results with a frame id)
         self._converged: dict[str, str] = {}  # mission id -> the teammate that declared it converged
 
@@ -78,7 +84,7 @@ class TeamBoard:
                 del self._pending[robot]
             goal = self._recent.get(robot, OrderedDict()).pop(goal_id, None)
             if frame_id >= 0:
-                self._taken.append((achieved, goal))
+                self._taken.append((frame_id, achieved, goal))
                 self._frames += 1
 
     def on_status(self, robot: str, mission_id: str, *, done: bool, converged: bool) -> None:
@@ -97,9 +103,21 @@ class TeamBoard:
         with self._lock:
             return [v for _gid, v in self._pending.values()]
 
-    def taken_since(self, index: int) -> tuple[list[tuple[View, View | None]], int]:
-        """Teammates' views taken after the first ``index`` ones, as (achieved pose, goal pose or None), and the
-        index to ask from next time."""
+    def on_graph_update(self, frame_id: int, version: int) -> None:
+        """The shared graph integrated frame ``frame_id`` in its update of version ``version``."""
+        with self._lock:
+            self._integrated[frame_id] = version
+            while len(self._integrated) > INTEGRATED_MEMORY:
+                self._integrated.popitem(last=False)
+
+    def integrated_in(self, frame_id: int) -> int | None:
+        """The graph version that integrated ``frame_id`` (None: not heard of yet)."""
+        with self._lock:
+            return self._integrated.get(frame_id)
+
+    def taken_since(self, index: int) -> tuple[list[tuple[int, View, View | None]], int]:
+        """Teammates' views taken after the first ``index`` ones, as (frame id, achieved pose, goal pose or None),
+        and the index to ask from next time."""
         with self._lock:
             return list(self._taken[index:]), len(self._taken)
 

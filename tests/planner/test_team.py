@@ -114,14 +114,17 @@ def test_board_keeps_pending_goals_until_their_result() -> None:
     assert board.pending() == [A, B]
     board.on_result("robot1", 6, frame_id=4, achieved=A)  # an older goal's result: goal 7 is still pending
     assert board.pending() == [A, B]
-    assert board.taken_since(0) == ([(A, None)], 1)  # goal 6 was never heard of: the achieved pose only
+    assert board.taken_since(0) == ([(4, A, None)], 1)  # goal 6 was never heard of: the achieved pose only
     board.on_result("robot1", 7, frame_id=-1, achieved=A)  # refused: nothing was looked from
     assert board.pending() == [B] and board.frames == 1
     board.on_goal("robot2", 4, A)  # robot2's next goal came before the result of goal 3
     board.on_result("robot2", 3, frame_id=9, achieved=B)
     assert board.pending() == [A] and board.frames == 2
     views, index = board.taken_since(0)
-    assert views == [(A, None), (B, B)] and index == 2 and board.taken_since(index) == ([], 2)
+    assert views == [(4, A, None), (9, B, B)] and index == 2 and board.taken_since(index) == ([], 2)
+    assert board.integrated_in(9) is None
+    board.on_graph_update(9, 12)
+    assert board.integrated_in(9) == 12
     board.on_status("robot2", "m", done=True, converged=False)
     assert board.converged_by("m") is None
     board.on_status("robot2", "m", done=True, converged=True)
@@ -140,13 +143,22 @@ def test_teammates_frames_are_accounted_for_and_their_views_cover() -> None:
     alone, with_team = make(None), make(board)
     board.on_result("robot1", 1, frame_id=1, achieved=View(2.5, 1.5, math.pi / 2))
     board.on_result("robot1", 2, frame_id=3, achieved=View(1.0, 1.0, 0.0))
-    later = dataclasses.replace(graph, frames_integrated=graph.frames_integrated + 2)  # the teammate's two frames
+    # the graph integrated the teammate's frame 1 in version v + 1 and frame 3 in v + 2; the missions hold v + 1
+    board.on_graph_update(1, graph.version + 1)
+    board.on_graph_update(3, graph.version + 2)
+    later = dataclasses.replace(graph, frames_integrated=graph.frames_integrated + 1, version=graph.version + 1)
     for m in (alone, with_team):
         m.on_graph(later)
         m.end_step()
-    assert alone.foreign_frames == 2 and with_team.foreign_frames == 0
-    assert with_team.coverage.coverage > 0 and alone.coverage.coverage == 0
-    assert len(with_team.memory.looked_from) == 2
+    assert alone.foreign_frames == 1 and with_team.foreign_frames == 0
+    assert len(with_team.memory.looked_from) == 2  # both poses are excluded from repeats at once
+    one_view = with_team.coverage.coverage
+    assert one_view > 0 and alone.coverage.coverage == 0  # only frame 1's view covers: frame 3 is not in v + 1
+    assert [v.x_m for _f, v in with_team._team_waiting] == [1.0]
+    with_team.on_graph(dataclasses.replace(later, frames_integrated=later.frames_integrated + 1,
+                                           version=graph.version + 2))
+    with_team.end_step()
+    assert with_team.coverage.coverage > one_view and not with_team._team_waiting
     # a teammate declared this mission converged on the shared graph: this robot's mission ends, converged
     board.on_status("robot1", "m", done=True, converged=True)
     assert with_team.next_goal() is None and with_team.done and with_team.converged
