@@ -9,6 +9,7 @@ import jsonschema
 import msgpack
 from mcap.reader import make_reader
 
+from common import keys as K
 from common.bus import Node
 from common.messages import encode
 from common.samples import sample_messages
@@ -37,7 +38,11 @@ def test_record_then_replay_onto_another_bus(bus: LoopbackBus, client: Node, tmp
     path = tmp_path / "mission.mcap"
     keys = record_every_sample(bus, client, path)
     recorded = list(read_recording(path))
-    assert [r.key for r in recorded if r.payload != b"\xc1 garbage"] == keys
+    got_keys = [r.key for r in recorded if r.payload != b"\xc1 garbage"]
+    assert sorted(got_keys) == sorted(keys)  # every key once
+    for priority in K.PRIORITIES:  # in the order sent within a priority; none across priorities (common.keys)
+        sent_at = [k for k in keys if K.KEYS[k].priority == priority]
+        assert [k for k in got_keys if k in sent_at] == sent_at, priority
     assert all(r.payload == encode(SAMPLES[r.key]) for r in recorded if r.payload != b"\xc1 garbage")
 
     other = LoopbackBus()
