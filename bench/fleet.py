@@ -72,6 +72,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
+from bench.soak import rss_mib  # noqa: E402
 from common import keys as K  # noqa: E402
 from common.bus import free_port  # noqa: E402
 from common.log import setup_logging  # noqa: E402
@@ -98,19 +99,6 @@ def cpu_s(pid: int | None) -> float | None:
         return None
     fields = text[text.rindex(")") + 2:].split()  # after "pid (comm) ": field 3 (state) is fields[0]
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_PER_S  # utime, stime: fields 14 and 15
-
-
-def rss_mib(pid: int | None) -> float | None:
-    """Resident set size of ``pid`` in MiB; None when it is gone."""
-    if pid is None:
-        return None
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except (FileNotFoundError, ProcessLookupError):
-        return None
-    return None
 
 
 def machine_busy_s() -> tuple[float, float]:
