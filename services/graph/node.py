@@ -15,7 +15,7 @@ from common import keys as K
 from common.bus import Node, RequestError
 from common.log import kv
 from common.memory import node_trimmer
-from common.messages import Frame, GoalResult, GraphQuery, GraphQueryResult, Observations, SceneGraph, Vocabulary
+from common.messages import Frame, Goal, GoalResult, GraphQuery, GraphQueryResult, Observations, SceneGraph, Vocabulary
 from common.service import service_main
 from services.graph.config import GraphConfig
 from services.graph.core import CameraView, Psgg, Vocab
@@ -194,9 +194,13 @@ class GraphService:
         # self.lock (held for a whole integration): a set lookup is atomic in CPython, and a frame that races its own
         # integration is at worst cached once and then aged out.
         self._result_frame_ids: tuple[int, ...] = ()
+        # The planner's recent goal ids, and the frames rendered for them (Frame.goal_id): wanted like the frames a
+        # goal result names, for when that result arrives late (queued behind a flood in the router).
+        self._goal_ids: tuple[int, ...] = ()
+        self._goal_frame_ids: tuple[int, ...] = ()
         self.frames = FrameCache(cfg.max_frames, is_integrated=lambda frame_id: frame_id in
                                  self.core.integrated_frame_ids,
-                                 is_wanted=lambda f: f.frame_id in self._result_frame_ids)
+                                 is_wanted=lambda f: self._is_wanted(f.frame_id))
         self.pending: queue.Queue[Observations] = queue.Queue(maxsize=cfg.max_pending_observations)
         # Observations of frames a goal result named (the mission's own views) skip the queue: behind a flood of other
         # frames' observations they would wait out the planner's graph timeout, or find the queue full.
@@ -221,12 +225,21 @@ class GraphService:
         if result.frame_id >= 0:
             self._result_frame_ids = (*self._result_frame_ids[-(RECENT_RESULTS - 1):], result.frame_id)
 
+    def on_goal(self, goal: Goal) -> None:
+        self._goal_ids = (*self._goal_ids[-(RECENT_RESULTS - 1):], goal.goal_id)
+
+    def _is_wanted(self, frame_id: int) -> bool:
+        """A frame the mission asked for: named by a goal result, or rendered for one of the planner's goals."""
+        return frame_id in self._result_frame_ids or frame_id in self._goal_frame_ids
+
     def on_frame(self, frame: Frame) -> None:
+        if frame.goal_id in self._goal_ids:
+            self._goal_frame_ids = (*self._goal_frame_ids[-(RECENT_RESULTS - 1):], frame.frame_id)
         if not self.frames.put(frame):
             self.node.reject(K.FRAME, f"frame {frame.frame_id} is already integrated: not cached")
 
     def on_observations(self, msg: Observations) -> None:
-        if msg.frame_id in self._result_frame_ids:
+        if self._is_wanted(msg.frame_id):
             try:
                 self.pending_wanted.put_nowait(msg)
                 return
@@ -348,6 +361,7 @@ def run(cfg: GraphConfig) -> None:
         service = GraphService(cfg, node)
         for robot in (None, *cfg.team):  # a shared graph: every robot's inputs, every robot served
             node.subscribe(K.GOAL_RESULT, service.on_goal_result, robot=robot)
+            node.subscribe(K.GOAL, service.on_goal, robot=robot)
             node.subscribe(K.FRAME, service.on_frame, robot=robot)
             node.subscribe(K.OBSERVATIONS, service.on_observations, robot=robot)
             node.queryable(K.GRAPH_STATE, service.on_state, robot=robot)

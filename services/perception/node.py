@@ -40,10 +40,18 @@ class GoalFirstMailbox:
         self._recent: OrderedDict[int, Frame] = OrderedDict()  # unprocessed arrivals, oldest first
         self._recent_max = recent_frames
         self._named: deque[int] = deque(maxlen=recent_results)  # frame ids named by goal results
+        # ids of the planner's recent goals: a frame rendered for one (Frame.goal_id) is wanted on arrival, even when
+        # its result comes late (queued behind a flood in the router) and the frame has left ``_recent`` by then
+        self._goals: deque[int] = deque(maxlen=recent_results)
         self._wanted: OrderedDict[int, Frame] = OrderedDict()
         self._latest: Frame | None = None
         self.dropped = 0
         self.promoted = 0  # frames taken back for a goal result after they had been overwritten
+
+    def note_goal(self, goal_id: int) -> None:
+        """Remember a goal the planner sent: its frame will be wanted."""
+        with self._cond:
+            self._goals.append(goal_id)
 
     def note_result(self, result: GoalResult) -> None:
         if result.frame_id < 0:
@@ -68,7 +76,7 @@ class GoalFirstMailbox:
             while len(self._recent) > self._recent_max:
                 self._recent.popitem(last=False)
             overwrote = False
-            if frame.frame_id in self._named:  # its result came first (no order across keys)
+            if frame.frame_id in self._named or frame.goal_id in self._goals:  # its result came first, or its goal
                 self._wanted[frame.frame_id] = frame
             else:
                 overwrote = self._latest is not None
@@ -101,6 +109,7 @@ class PerceptionWorker:
         self.box = GoalFirstMailbox()
         node.subscribe(K.FRAME, self._on_frame)
         node.subscribe(K.GOAL_RESULT, self._on_result)
+        node.subscribe(K.GOAL, lambda goal: self.box.note_goal(goal.goal_id))
         self.pub = node.publisher(K.OBSERVATIONS, block=True)
         self._last_gt_try = -1e9
         self.thread = threading.Thread(target=self._loop, name="perception-worker", daemon=True)

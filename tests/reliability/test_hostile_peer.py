@@ -463,26 +463,34 @@ def test_rejected_large_payloads_leave_memory_at_baseline(stack: Stack) -> None:
         return all(now[s] > before[s] for s in services)
 
     wire = _frame_wire()
+    # Sent by the stack's own (hub) session, as when the bound was set: through a second session the payloads take
+    # one more hop, whose buffering shifts what the receivers' allocators keep. Nothing is sent after them that a
+    # congested session could drop.
 
     def rejected(svc: str) -> int:
         return _counters(stack, svc).get(f"rejected.{receivers[svc]}", 0)
 
-    # Baseline: after one large rejected message to each service (Zenoh's receive path keeps a one-time share of
-    # its first large message, +1..+65 MiB measured, flat over later bursts: not what this test is about) and the
-    # trim that follows the quiet second after it.
+    sizes_mib = (10, 50, 100, 202)
+
+    def burst() -> None:
+        for mib in sizes_mib:  # a frame whose rgb data does not match its shape; the big ones exceed the key limit
+            node.put_raw(K.FRAME, _pack({**wire, "rgb": {**wire["rgb"], "data": bytes(mib << 20)}}))
+        node.put_raw(K.GOAL, bytes(100 << 20))  # 100 MiB on a 64 KiB key
+
+    want = {"perception": len(sizes_mib), "graph": len(sizes_mib), "sim": 1}
+
+    # Baseline: after one such burst and the trim that follows the quiet second after it. Zenoh's receive path keeps
+    # a one-time share of the largest messages it has reassembled (+1..+65 MiB measured after the first burst, flat
+    # over later ones; one large message as warm-up left +56..+62 MiB in 2 of 16 runs under load): not what this
+    # test is about. What it checks is that a later burst leaves nothing more.
     warm = {svc: rejected(svc) for svc in services}
     start = trims()
-    _hostile(stack).put_raw(K.FRAME, _pack({**wire, "rgb": {**wire["rgb"], "data": bytes(50 << 20)}}))
-    _hostile(stack).put_raw(K.GOAL, bytes(10 << 20))
-    assert wait_until(lambda: all(rejected(s) > warm[s] for s in services), timeout_s=60, period_s=0.3)
+    burst()
+    assert wait_until(lambda: all(rejected(s) - warm[s] >= want[s] for s in services), timeout_s=60, period_s=0.3)
     wait_until(lambda: trimmed_since(start), timeout_s=10, period_s=0.2)  # no trims before the fix: measure anyway
     baseline = _rss_mib(stack, services)
     before = {svc: _counters(stack, svc) for svc in services}
-    sizes_mib = (10, 50, 100, 202)
-    for mib in sizes_mib:  # a frame whose rgb data does not match its shape; the big ones also exceed the key limit
-        _hostile(stack).put_raw(K.FRAME, _pack({**wire, "rgb": {**wire["rgb"], "data": bytes(mib << 20)}}))
-    _hostile(stack).put_raw(K.GOAL, bytes(100 << 20))  # 100 MiB on a 64 KiB key
-    want = {"perception": len(sizes_mib), "graph": len(sizes_mib), "sim": 1}
+    burst()
 
     def all_rejected() -> bool:
         return all(_counters(stack, s).get(f"rejected.{receivers[s]}", 0)
@@ -521,6 +529,27 @@ def test_perception_takes_the_goal_frame_before_a_flood_of_others() -> None:
     assert first is not None and first.frame_id == 7
     assert second is not None and second.frame_id == HIGH_FRAME_ID + 2
     assert box.get(0.05) is None
+
+
+def test_a_frame_rendered_for_a_goal_is_kept_when_its_result_comes_after_a_long_flood() -> None:
+    """The case a flood on a slow machine produced: the result queued behind the flood in the router, and more flood
+    frames arrived than the mailbox remembers, so the result no longer found its frame. The goal (sent long before
+    its frame) marks the frame as wanted on arrival."""
+    from services.perception.node import RECENT_FRAMES, GoalFirstMailbox
+
+    base = sample_messages()[K.FRAME]
+    for knows_goal in (False, True):
+        box = GoalFirstMailbox()
+        if knows_goal:
+            box.note_goal(3)
+        box.put(dataclasses.replace(base, frame_id=7, goal_id=3))
+        for i in range(RECENT_FRAMES + 2):
+            box.put(dataclasses.replace(base, frame_id=HIGH_FRAME_ID + i, goal_id=0))
+        box.note_result(GoalResult(goal_id=3, reached=True, frame_id=7,
+                                   base_pose=BasePose(x_m=0.0, y_m=0.0, yaw_rad=0.0)))
+        first = box.get(0.1)
+        assert first is not None
+        assert (first.frame_id == 7) is knows_goal  # without the goal the frame is lost: the bound that failed
 
 
 def test_heap_trimmer_trims_once_per_burst_after_a_quiet_period() -> None:
