@@ -233,7 +233,8 @@ class GraphService:
         return frame_id in self._result_frame_ids or frame_id in self._goal_frame_ids
 
     def on_frame(self, frame: Frame) -> None:
-        if frame.goal_id in self._goal_ids:
+        if frame.goal_id in self._goal_ids:  # the first frame for a recent goal; the goal id is used up
+            self._goal_ids = tuple(g for g in self._goal_ids if g != frame.goal_id)
             self._goal_frame_ids = (*self._goal_frame_ids[-(RECENT_RESULTS - 1):], frame.frame_id)
         if not self.frames.put(frame):
             self.node.reject(K.FRAME, f"frame {frame.frame_id} is already integrated: not cached")

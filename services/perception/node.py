@@ -76,7 +76,13 @@ class GoalFirstMailbox:
             while len(self._recent) > self._recent_max:
                 self._recent.popitem(last=False)
             overwrote = False
-            if frame.frame_id in self._named or frame.goal_id in self._goals:  # its result came first, or its goal
+            # Its result came first, or it is the first frame for a recent goal: a goal is answered by one frame, so
+            # the goal id is used up (frames from elsewhere that repeat it stay newest-wins, and the wanted queue
+            # stays bounded by the goals remembered).
+            if frame.goal_id in self._goals:
+                self._goals.remove(frame.goal_id)
+                self._wanted[frame.frame_id] = frame
+            elif frame.frame_id in self._named:
                 self._wanted[frame.frame_id] = frame
             else:
                 overwrote = self._latest is not None

@@ -11,8 +11,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from common import keys as K
-from common.bus import BusConfig, Node
 from common.testing import wait_until
 from scout.stack import MissionRecord, Stack, StackOptions
 from services.sim.scenario import load_scenario
@@ -97,21 +95,21 @@ def kill(run: Run, service: str, sig: int = signal.SIGKILL) -> int:
 
 @contextmanager
 def tapped_stack(opts: StackOptions, make_taps: Callable[[Stack], Any]) -> Iterator[Stack]:
-    """A running stack with a test's taps (``stack.taps``: publishers and recorders on its bus) and a second
-    session for everything a test injects (``stack.hostile``, a ``Node``), ready when its services are alive and
-    the taps' goal and command publishers and the hostile frame publisher have subscribers.
-
-    Injected traffic has its own session because a burst of frames fills the sending session's transmission queue,
-    and a goal or command sent right after it on the same session (DROP congestion control, as the planner's own)
-    could be dropped there: the test would then measure its own congestion, not the stack's."""
+    """A running stack with a test's taps (``stack.taps``: publishers and recorders on its bus), ready when its
+    services are alive and the taps' goal and command publishers have subscribers. Tests inject through the stack's
+    own (hub) session: goals and commands there are BLOCK at their own priority (``common.keys``), so a burst of
+    injected frames on the same session cannot drop them. (A second, peer-mode session for injection left the sim
+    unreachable from the hub in about 1 of 3 runs after another stack's module: not used.)"""
     with Stack(opts, on_event=lambda _m: None) as s:
-        assert s.node is not None and s.endpoint
-        bus = BusConfig(mode="peer", connect=[s.endpoint], robot=s.node.bus.robot, namespace=s.node.bus.namespace)
-        with Node("hostile-peer", bus, handle_signals=False) as hostile:
-            s.hostile = hostile  # type: ignore[attr-defined]
-            s.taps = make_taps(s)  # type: ignore[attr-defined]
-            frames = hostile.publisher(K.FRAME, block=True)
-            assert not s.wait_ready(timeout_s=60)
-            assert wait_until(lambda: s.taps.goal_pub.has_subscribers and s.taps.command_pub.has_subscribers
-                              and frames.has_subscribers, timeout_s=20)
-            yield s
+        s.taps = make_taps(s)  # type: ignore[attr-defined]
+        assert not s.wait_ready(timeout_s=60)
+        node = s.node
+        assert node is not None
+        # Every service answers its diag queryable: a liveliness token appears when a service's session opens, a
+        # moment before its queryables' routes (and planner/goal has other readers than the sim since they mark
+        # the frames rendered for a goal, so the goal publisher's subscribers no longer mean the sim is up).
+        assert wait_until(lambda: all(node.get_stats(svc, timeout_s=1.0) is not None for svc in s.opts.services),
+                          timeout_s=30, period_s=0.2)
+        assert wait_until(lambda: s.taps.goal_pub.has_subscribers and s.taps.command_pub.has_subscribers,
+                          timeout_s=20)
+        yield s

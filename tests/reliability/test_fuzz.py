@@ -17,7 +17,6 @@ from hypothesis import strategies as st
 from reliability_harness import rss_kib, stack_options, tapped_stack
 
 from common import keys as K
-from common.bus import Node
 from common.messages import (
     BasePose,
     DecodeError,
@@ -145,11 +144,6 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         yield s
 
 
-def _hostile(stack: Stack) -> Node:
-    """The second session that sends everything injected (reliability_harness.tapped_stack)."""
-    return stack.hostile  # type: ignore[attr-defined,no-any-return]
-
-
 def _counters(stack: Stack) -> dict[str, dict[str, int]]:
     assert stack.node is not None
     out = {}
@@ -176,7 +170,7 @@ def test_crafted_bad_input_is_rejected_counted_and_survived(stack: Stack) -> Non
     sent: dict[str, int] = {}
     for key in {k for keys in SUBSCRIBERS.values() for k in keys}:
         for _why, payload in crafted(key):
-            _hostile(stack).put_raw(key, payload)
+            node.put_raw(key, payload)
             sent[key] = sent.get(key, 0) + 1
 
     def all_counted() -> bool:
@@ -205,7 +199,7 @@ def test_random_bad_input_never_kills_a_service(stack: Stack) -> None:
     def fuzz(data: st.DataObject) -> None:
         key = data.draw(st.sampled_from(keys))
         payload = data.draw(mutated(key))
-        _hostile(stack).put_raw(key, payload)
+        node.put_raw(key, payload)
         sent[key] = sent.get(key, 0) + 1
         bad[key] = bad.get(key, 0) + must_reject(key, payload)
         # Queryables get junk request payloads too: they answer (an error for a bad graph/query) and live on.
@@ -287,7 +281,7 @@ def _flood(stack: Stack, wire: dict[str, Any], *, base_id: int, n: int) -> dict[
     payloads = [_pack({**wire, "frame_id": base_id + i}) for i in range(n)]
     t0 = time.monotonic()
     for payload in payloads:
-        _hostile(stack).put_raw(K.FRAME, payload)
+        node.put_raw(K.FRAME, payload)
     sent_s = time.monotonic()
     last = base_id + n - 1
     assert wait_until(lambda: last in seen, timeout_s=10), "the newest frame was never processed"

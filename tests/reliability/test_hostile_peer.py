@@ -21,7 +21,6 @@ import pytest
 from reliability_harness import rss_kib, stack_options, tapped_stack
 
 from common import keys as K
-from common.bus import Node
 from common.messages import (
     SCHEMA_VERSION,
     BasePose,
@@ -111,11 +110,6 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         yield s
 
 
-def _hostile(stack: Stack) -> Node:
-    """The second session that sends everything injected (reliability_harness.tapped_stack)."""
-    return stack.hostile  # type: ignore[attr-defined,no-any-return]
-
-
 def _taps(stack: Stack) -> Taps:
     return stack.taps  # type: ignore[attr-defined,no-any-return]
 
@@ -194,10 +188,10 @@ def test_repeated_high_frame_ids_do_not_poison_the_frame_cache(stack: Stack) -> 
     wire = _frame_wire()
     ids = [HIGH_FRAME_ID + i for i in range(16)]
     for frame_id in ids:  # slowly: each one is integrated before the next is sent
-        _hostile(stack).put_raw(K.FRAME, _pack({**wire, "frame_id": frame_id}))
+        node.put_raw(K.FRAME, _pack({**wire, "frame_id": frame_id}))
         assert wait_until(lambda f=frame_id: taps.updated(f), timeout_s=20), f"frame {frame_id} never integrated"
     for frame_id in ids:  # the same ids again, in a burst
-        _hostile(stack).put_raw(K.FRAME, _pack({**wire, "frame_id": frame_id}))
+        node.put_raw(K.FRAME, _pack({**wire, "frame_id": frame_id}))
     assert wait_until(lambda: _pipeline_idle(stack), timeout_s=30, period_s=0.3), "the pipeline never drained"
     graph_before = _counters(stack, "graph")
 
@@ -262,15 +256,15 @@ def test_out_of_range_ids_and_incomplete_commands_are_rejected_naming_the_field(
     ):
         commands[f"hostile-{name}"] = mutate(_start_wire(f"hostile-{name}"))
     for wire in commands.values():
-        _hostile(stack).put_raw(K.MISSION_COMMAND, _pack(wire))
+        node.put_raw(K.MISSION_COMMAND, _pack(wire))
     frame = _frame_wire()
     bad_frame_ids = [-5, -(2**63), 2**64 - 1]
     for frame_id in bad_frame_ids:
-        _hostile(stack).put_raw(K.FRAME, _pack({**frame, "frame_id": frame_id}))
+        node.put_raw(K.FRAME, _pack({**frame, "frame_id": frame_id}))
     goal = msgpack.unpackb(encode(Goal(goal_id=1, x_m=0.0, y_m=0.0, yaw_rad=0.0)), raw=False)
     bad_goal_ids = [-1, 2**64 - 1]
     for goal_id in bad_goal_ids:
-        _hostile(stack).put_raw(K.GOAL, _pack({**goal, "goal_id": goal_id}))
+        node.put_raw(K.GOAL, _pack({**goal, "goal_id": goal_id}))
 
     want = {("planner", K.MISSION_COMMAND): len(commands), ("graph", K.FRAME): len(bad_frame_ids),
             ("perception", K.FRAME): len(bad_frame_ids), ("sim", K.GOAL): len(bad_goal_ids)}
@@ -309,7 +303,7 @@ def test_frames_injected_during_a_mission_do_not_make_it_converge(stack: Stack) 
         # the graph before the first real one (which the sim has yet to render).
         if status.step == 0 and not injected:
             injected.append(HIGH_FRAME_ID + 100)
-            _hostile(stack).put_raw(K.FRAME, _pack({**wire, "frame_id": injected[0]}))
+            node.put_raw(K.FRAME, _pack({**wire, "frame_id": injected[0]}))
 
     record = run_mission(stack, method="scout", max_observations=4, seed=0, idle_timeout_s=60, on_status=inject)
     assert record.finished, [s.events for s in record.statuses]
@@ -408,7 +402,7 @@ def test_mission_continues_through_a_frame_flood(stack: Stack) -> None:
     def flood() -> None:
         t0 = time.monotonic()
         while not stop.is_set():
-            _hostile(stack).put_raw(K.FRAME, _pack({**wire, "frame_id": HIGH_FRAME_ID + 1000 + sent[0]}))
+            node.put_raw(K.FRAME, _pack({**wire, "frame_id": HIGH_FRAME_ID + 1000 + sent[0]}))
             sent[0] += 1
             stop.wait(max(0.0, t0 + sent[0] / FLOOD_HZ - time.monotonic()))  # pacing of the flood itself
 
@@ -550,6 +544,14 @@ def test_a_frame_rendered_for_a_goal_is_kept_when_its_result_comes_after_a_long_
         first = box.get(0.1)
         assert first is not None
         assert (first.frame_id == 7) is knows_goal  # without the goal the frame is lost: the bound that failed
+    # A goal is answered by one frame: frames that repeat its id (a flood copying it) stay newest-wins.
+    box = GoalFirstMailbox()
+    box.note_goal(3)
+    for i in range(5):
+        box.put(dataclasses.replace(base, frame_id=HIGH_FRAME_ID + i, goal_id=3))
+    assert box.dropped == 3  # the first was wanted; of the other four, three were overwritten
+    taken = [box.get(0.05), box.get(0.05), box.get(0.05)]
+    assert [f.frame_id if f else None for f in taken] == [HIGH_FRAME_ID, HIGH_FRAME_ID + 4, None]
 
 
 def test_heap_trimmer_trims_once_per_burst_after_a_quiet_period() -> None:
