@@ -195,13 +195,14 @@ def encode(msg: Message) -> bytes:
     wire = _to_wire(msg)
     wire["schema"] = SCHEMA_VERSION
     wire["type"] = type(msg).TYPE
-    if not any(_is_big_array(v) for v in wire.values()):
+    big = [_is_big_array(v) for v in wire.values()]
+    if not any(big):
         return msgpack.packb(wire, use_bin_type=True)
     packer = msgpack.Packer(use_bin_type=True)
     chunks: list[bytes | memoryview] = [packer.pack_map_header(len(wire))]
-    for key, value in wire.items():
+    for (key, value), is_big in zip(wire.items(), big, strict=True):
         chunks.append(packer.pack(key))
-        if not _is_big_array(value):
+        if not is_big:
             chunks.append(packer.pack(value))
             continue
         chunks.append(packer.pack_map_header(len(value)))
