@@ -21,13 +21,17 @@ and for ``simulated`` the belief per sensor-quality band. Ends with one line of 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
+import sys
 import time
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common.messages import BasePose, Frame, GroundTruth, GroundTruthObject
 from services.perception.backends import build_perceiver
@@ -490,14 +494,13 @@ def eval_frames(args: argparse.Namespace) -> dict:
             c["pred_matched"] += len(mt)
             for i, o in enumerate(obs.observations):
                 if args.collect and hasattr(p.embedder, "last_inputs"):
-                    collected["f"].append(p.embedder.last_inputs[i])  # type: ignore[attr-defined]
-                    if args.save_collected:
-                        probs, per = p.embedder.last_probs  # type: ignore[attr-defined]
-                        collected["p1"].append(probs[per * i].astype(np.float16))
-                        collected["p2"].append(probs[per * i + per - 1].astype(np.float16))
-                        ssd = p.embedder.last_ssd  # type: ignore[attr-defined]
-                        if ssd is not None:
-                            collected["ssd"].append(ssd[i])
+                    collected["f"].append(p.embedder.last_conse[i])  # type: ignore[attr-defined]
+                    probs, per = p.embedder.last_probs  # type: ignore[attr-defined]
+                    collected["p1"].append(probs[per * i].astype(np.float16))
+                    collected["p2"].append(probs[per * i + per - 1].astype(np.float16))
+                    ssd = p.embedder.last_ssd  # type: ignore[attr-defined]
+                    if ssd is not None:
+                        collected["ssd"].append(ssd[i])
                     y, is_obj = -1, 0
                     if i in mt:
                         label, kind = objs[mt[i][0]]
@@ -551,7 +554,7 @@ def fit_embedded(args: argparse.Namespace) -> None:
     args.eval_frames = args.fit_embedded
     args.collect = True
     overrides = parse_overrides(args.set)
-    args.set = [*args.set, "prior_adjust=false"]
+    args.set = [*args.set, "prior_adjust=false", "learned_projection=false"]
     res = eval_frames(args)
     col = res.pop("_collected")
     F = np.array(col["f"], np.float32)
@@ -563,6 +566,26 @@ def fit_embedded(args: argparse.Namespace) -> None:
     y, scene = np.array(col["y"]), np.array(col["scene"])
     encoder = MiniLMEncoder()
     cfg = PerceptionConfig(**overrides)
+    projection_report: dict = {}
+    if cfg.learned_projection:
+        from bench.projection_fit import fit_projection
+        from services.perception.projection import PROJECTION_PATH, projection_inputs, save_projection
+
+        base = build_perceiver(dataclasses.replace(cfg, learned_projection=False), encoder=encoder).embedder
+        X = projection_inputs(np.array(col["p1"], np.float32), np.array(col["p2"], np.float32),
+                              np.array(col["ssd"], np.float32), top_k=cfg.conse_top_k)
+        cmd = f"bench/perception.py --fit-embedded {args.fit_embedded} " + " ".join(
+            f"--set {s}" for s in parse_overrides_raw(args))
+        proj, F, table = fit_projection(X=X, F_conse=F, y=y, is_object=np.array(col["obj"]), scene=scene,
+                                        vocabularies=col["meta_vocab"], embedder=base, command=cmd.strip())
+        for r in table:
+            print(f"projection lam {r['lam']} blend {r['blend']}: top-1 on left-out labels {r['unseen_top1']:.3f}, "
+                  f"on fitted labels {r['seen_top1']:.3f}, H {r['H']:.3f}")
+        projection_report = {"lam": proj.lam, "blend": proj.blend, "key": proj.key, "selection": table}
+        print(f"projection chosen: lam {proj.lam:g}, blend {proj.blend:g}")
+        if not args.dry_run:
+            save_projection(proj)
+            projection_report["written"] = str(PROJECTION_PATH)
     p = build_perceiver(cfg, encoder=encoder)
     emb = p.embedder
     Fn = F / np.maximum(np.linalg.norm(F, axis=1, keepdims=True), 1e-12)
@@ -614,7 +637,8 @@ def fit_embedded(args: argparse.Namespace) -> None:
            "top1_objects_in_sample": top1_obj,
            "tau_without_prior": tau_plain, "nll_without_prior": nll(tau_plain, lab, False),
            "top1_without_prior": top1_plain, "tau_even_scenes": tau_even,
-           "odd_scenes_nll_with_even_tau": nll(tau_even, odd), "eval": res, "frames": args.fit_embedded}
+           "odd_scenes_nll_with_even_tau": nll(tau_even, odd), "eval": res, "frames": args.fit_embedded,
+           "projection": projection_report}
     if not args.dry_run:
         cmd = f"bench/perception.py --fit-embedded {args.fit_embedded} " + " ".join(f"--set {s}" for s in
                                                                                     parse_overrides_raw(args))
@@ -634,7 +658,7 @@ def fit_embedded(args: argparse.Namespace) -> None:
 
 def parse_overrides_raw(args: argparse.Namespace) -> list[str]:
     """The ``--set`` items the user gave (without the ones --fit-embedded adds)."""
-    return [s for s in args.set if s != "prior_adjust=false"]
+    return [s for s in args.set if s not in ("prior_adjust=false", "learned_projection=false")]
 
 
 def models_dir_path() -> Path:

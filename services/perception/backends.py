@@ -15,13 +15,13 @@ DEFAULT_FUSION_WEIGHT = {"embedded": 0.75, "openvocab": 0.5, "simulated": 0.5}
 
 #: Calibrated temperature tau of q(c) = softmax(tau cos(f_vis, e_c) + b_c) per backend: temperature scaling (Guo et
 #: al. 2017, minimum NLL of the true label) on matched instances of rendered frames of the TRAIN suite.
-#: embedded: 8.87, fitted jointly with its prior adjustment b(tau) (issue 14: no hubness coordinate, SSD expert,
-#: mean-filled crops, target prior = train label share ** 0.5; 8.42 with the uniform target) by
-#: `bench/perception.py --fit-embedded <train frames>` on 20 train scenes x 10
-#: random views, 1,273 matched instances (output: docs/data/fit_embedded_train.txt; the former 10.09 was fitted for
-#: the CSLS space). simulated: 26.67 on 2,300 instances of the first 10 train scenes x 20 views (`bench/perception.py
+#: embedded: 9.36, fitted jointly with its prior adjustment b(tau) on the cross-fitted f of the learned projection
+#: (issue 14: no hubness coordinate, SSD expert, mean-filled crops, target prior = train label share ** 0.5,
+#: projection lam 3 / blend 0.75) by `bench/perception.py --fit-embedded <train frames>` on 20 train scenes x 10
+#: random views, 1,273 matched instances (output: docs/data/fit_embedded_train.txt; 8.87 before the projection).
+#: simulated: 26.67 on 2,300 instances of the first 10 train scenes x 20 views (`bench/perception.py
 #: --calibrate`, docs/data/calibrate_train.txt). openvocab uses the CLIP model's own logit scale instead.
-DEFAULT_TAU = {"embedded": 8.87, "simulated": 26.67}
+DEFAULT_TAU = {"embedded": 9.36, "simulated": 26.67}
 
 
 def resolve_tau(cfg: PerceptionConfig, *, model_logit_scale: float | None = None) -> float:
@@ -64,6 +64,7 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
         return Perceiver(backend="simulated", labels=cfg.vocabulary, detector=sensor, segmenter=sensor,
                          embedder=sensor, params=params)
     from .embedded import ConSEEmbedder, DepthProposer, SSDDetector, SSDExpert
+    from .projection import load_projection
 
     ssd = SSDDetector(score_threshold=cfg.ssd_score_threshold) if cfg.use_ssd else None
     proposer = DepthProposer(min_mask_pixels=cfg.min_mask_pixels, max_instance_extent_m=cfg.max_instance_extent_m,
@@ -73,6 +74,7 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
                         crop_margin=cfg.crop_margin, crop_fill=cfg.crop_fill, prompt_templates=cfg.prompt_templates,
                         prior_adjust=cfg.prior_adjust, prior_power=cfg.prior_power, ssd_weight=cfg.ssd_expert_weight,
                         ssd=SSDExpert(tile=cfg.ssd_tile) if cfg.ssd_expert_weight > 0 else None,
-                        visual_calibration=cfg.visual_calibration, fusion_weight_crop=params.fusion_weight_crop)
+                        visual_calibration=cfg.visual_calibration, fusion_weight_crop=params.fusion_weight_crop,
+                        projection=load_projection() if cfg.learned_projection else None)
     return Perceiver(backend="embedded", labels=cfg.vocabulary, detector=proposer, segmenter=proposer, embedder=emb,
                      params=params)

@@ -86,6 +86,9 @@ class PerceptionConfig:
     #: (labels never seen there: the smallest share); 0 = uniform. 0.5: best of 0 / 0.5 / 1 on the train suite
     #: (fit on its even scenes, scored on its odd ones; 1 makes "mug" absorb 25% of the errors).
     prior_power: float = 0.5
+    #: The learned map of the classifier outputs into the text space (projection.py), fused with ConSE; used when
+    #: the stored one (assets/embedded_projection.npz) was fitted for this recipe (both crops, the SSD expert).
+    learned_projection: bool = True
     #: Largest extent (m) an instance may have; bigger clusters are structure (walls, furniture sides).
     max_instance_extent_m: float = 0.9
     #: Drop proposals that are fragments of large vertical planes (walls), see embedded.vertical_plane_fragment.

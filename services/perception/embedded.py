@@ -33,6 +33,9 @@ Prior adjustment (Saerens et al., Neural Computation 2002), replacing the former
   proposals' fused ConSE vectors are stored (``assets/embedded_label_prior.npz``, made by ``bench/perception.py
   --fit-embedded``), so b is computed at start-up for any vocabulary and tau; the core publishes it as
   ``Vocabulary.label_log_prior``. f_vis and e_c stay plain unit vectors of the centred MiniLM space (D = 384).
+Learned projection (``projection.py``, DeViSE-style, default on): f = normalize(x W) + beta normalize(f_ConSE)
+  with x the two crops' top-T probabilities and the SSD scores, W a ridge fit on the TRAINING scenes towards
+  ConSE's own map (``assets/embedded_projection.npz``); used only with the recipe it was fitted for.
 Crops: the box crop with ``crop_margin`` context, and the masked crop (the mask's box, non-mask pixels filled with
   the box's mean colour with ``crop_fill="mean"``, black with "zero"); both are square-padded with the same fill
   and resized to the classifier's 280 x 280. All crops of a frame go through ``probabilities_batch`` in one call
@@ -63,6 +66,7 @@ import numpy as np
 from common.messages import Frame
 
 from .core import Proposal, crop_pair, mask_bbox, square_pad
+from .projection import TextProjection, projection_inputs
 from .text import MiniLMEncoder, l2_normalize
 
 DZ_ABS_M = 0.02
@@ -548,7 +552,7 @@ class ConSEEmbedder:
                  visual_prior: dict[str, np.ndarray] | None = None, prior_adjust: bool = True,
                  label_prior: tuple[np.ndarray, str] | None = None, ssd_weight: float = 0.0,
                  ssd: SSDExpert | None = None, prior_power: float = 0.0,
-                 label_counts: dict[str, int] | None = None) -> None:
+                 label_counts: dict[str, int] | None = None, projection: TextProjection | None = None) -> None:
         from ai_edge_litert.interpreter import Interpreter
 
         folder = folder or models_dir()
@@ -597,6 +601,13 @@ class ConSEEmbedder:
         self.ssd = ssd if ssd is not None or ssd_weight <= 0 else SSDExpert(folder=folder)
         self.coco_emb = self._centred(self._encode(self.ssd.names)) if self.ssd is not None else None
         tag += f"-ssd{ssd_weight:g}t{self.ssd.tile}" if self.ssd is not None and ssd_weight > 0 else ""
+        #: the ConSE recipe without a learned projection (what a stored projection must have been fitted on)
+        self.base_recipe = f"conse-efficientnet-lite3-top{top_k}{tag}+{encoder.model_id}"
+        # the learned text-space map (projection.py) needs both crops and the SSD expert's scores
+        usable = (projection is not None and projection.base_recipe == self.base_recipe and 0 < fusion_weight_crop < 1
+                  and self.ssd is not None and self.ssd_weight > 0)
+        self.projection = projection if usable else None
+        tag += f"-proj{self.projection.key}" if self.projection is not None else ""
         self.model_id = f"conse-efficientnet-lite3-top{top_k}{tag}+{encoder.model_id}"
         #: the recipe a stored label prior must have been made with (its proposals' f are this embedder's f)
         self.recipe = self.model_id
@@ -610,8 +621,10 @@ class ConSEEmbedder:
             if stored is not None and stored[1] == self.recipe:
                 self.prior_f = l2_normalize(stored[0])
                 self.label_counts = label_counts if label_counts is not None else load_label_counts()
-        #: the fused (unnormalised) ConSE vector of each proposal of the last ``embed_instances`` call
+        #: the fused (unnormalised) vector of each proposal of the last ``embed_instances`` call (projected when
+        #: a projection is in use; ``last_conse``: before it)
         self.last_inputs = np.zeros((0, encoder.dim), dtype=np.float32)
+        self.last_conse = self.last_inputs
         self.last_ssd: np.ndarray | None = None
 
     def _names_key(self, names: Sequence[str]) -> str:
@@ -758,6 +771,10 @@ class ConSEEmbedder:
         self.last_ssd = ssd_scores
         if ssd_scores is not None and self.ssd_weight > 0:
             raw = np.stack([self.combine(raw[i], ssd_scores[i]) for i in range(len(raw))]) if len(raw) else raw
+        self.last_conse = raw
+        if self.projection is not None and ssd_scores is not None and len(raw) and 0 < w < 1:
+            x = projection_inputs(probs[0::per], probs[per - 1::per], ssd_scores, top_k=self.top_k)
+            raw = self.projection.apply(x, raw)
         self.last_inputs = raw
         self.last_probs = (probs, per)  # the crops' probabilities (box crop first), for the benchmarks
         return l2_normalize(raw) if len(raw) else np.zeros((0, self.dim), dtype=np.float32)

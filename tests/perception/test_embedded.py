@@ -321,3 +321,28 @@ def test_label_priors_are_stored_per_recipe(tmp_path) -> None:  # type: ignore[n
     assert got is not None and np.allclose(got[0], 2.0) and got[1] == "recipe-a"
     assert load_label_priors(path)["recipe-b"][1] == "cmd b"
     assert load_label_prior("recipe-c", path) is None
+
+
+def test_a_learned_projection_is_used_only_for_the_recipe_it_was_fitted_for(encoder) -> None:  # type: ignore[no-untyped-def]
+    from services.perception.embedded import SSDExpert
+    from services.perception.projection import TextProjection
+
+    ssd = SSDExpert()
+    base = ConSEEmbedder(encoder=encoder, ssd=ssd, ssd_weight=0.5, prior_adjust=False)
+    lamp = base.embed_text(["lamp"])[0]
+    # every input maps to "lamp": what ConSE says about these crops no longer matters at blend 0
+    W = np.tile(lamp, (2 * len(base.class_names) + len(ssd.names), 1))
+    proj = TextProjection(W=W, blend=0.0, lam=1.0, base_recipe=base.base_recipe)
+    e = ConSEEmbedder(encoder=encoder, ssd=ssd, ssd_weight=0.5, prior_adjust=False, projection=proj)
+    assert e.projection is proj and f"-proj{proj.key}" in e.recipe and e.base_recipe == base.recipe
+    frame, _ = synthetic_frame(width=320, height=240)
+    props = DepthProposer(min_mask_pixels=60, max_instance_extent_m=0.9, max_depth_m=8.0,
+                          propose_structures=False).detect(frame, [])
+    f = e.embed_instances(frame, props, fusion_weight_crop=0.75, labels=["lamp", "mug"])
+    assert len(f) == 3 and np.allclose(f @ lamp, 1.0, atol=1e-5)
+    assert not np.allclose(e.last_conse, e.last_inputs)  # the ConSE vectors are kept for the fit
+    other = TextProjection(W=W, blend=0.0, lam=1.0, base_recipe="another recipe")
+    e2 = ConSEEmbedder(encoder=encoder, ssd=ssd, ssd_weight=0.5, prior_adjust=False, projection=other)
+    assert e2.projection is None and e2.recipe == base.recipe
+    e3 = ConSEEmbedder(encoder=encoder, ssd=None, ssd_weight=0.0, prior_adjust=False, projection=proj)
+    assert e3.projection is None  # the projection reads the SSD expert's scores

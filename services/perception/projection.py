@@ -1,0 +1,121 @@
+"""A learned map from the embedded backend's classifier outputs into the label text space (issue 14).
+
+ConSE places a crop at the probability-weighted mean of its top ImageNet class names' embeddings; on rendered
+objects those classes are systematically off (a can reads as "oil filter", a book as "analog clock"), so the
+fixed map sends them to the wrong labels. DeViSE (Frome et al., NeurIPS 2013) instead learns the map from visual
+features to the text embedding of the true label. Here it is a ridge regression from x = [top-T renormalised
+ImageNet probabilities of the box crop, of the masked crop, SSD COCO class scores] to the centred MiniLM embedding
+e_y of the true label, shrunk towards ConSE's own map W0 (so that with little data it stays ConSE):
+
+    W = argmin_W ||X W - E_y||^2 + lam ||W - W0||^2 = W0 + (X^T X + lam I)^-1 X^T (E_y - X W0).
+
+A map fitted on a set of labels prefers them (the "seen bias" of generalised zero-shot learning), so f is the
+log-linear fusion of the two experts, the learned one and the zero-shot ConSE one:
+
+    f = normalize(X W) + beta normalize(f_ConSE),
+
+f_vis = normalize(f) stays a unit vector of the text space, so the graph's q = softmax(tau cos(f_vis, e_c) + b_c)
+is unchanged and any free-text label still works. lam and beta are chosen on the training scenes by the harmonic
+mean of top-1 on labels left out of the fit and on labels in it (``bench/perception.py --fit-embedded``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ASSETS = Path(__file__).resolve().parent / "assets"
+PROJECTION_PATH = ASSETS / "embedded_projection.npz"
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)
+
+
+def top_k_renormalised(p: np.ndarray, k: int) -> np.ndarray:
+    """Each row's k largest probabilities renormalised to sum 1, the rest 0 (ConSE's weights, Norouzi et al.)."""
+    p = np.atleast_2d(np.asarray(p, dtype=np.float32))
+    out = np.zeros_like(p)
+    idx = np.argpartition(-p, min(k, p.shape[1]) - 1, axis=1)[:, :k]
+    rows = np.arange(len(p))[:, None]
+    out[rows, idx] = p[rows, idx]
+    s = out.sum(axis=1, keepdims=True)
+    return out / np.where(s > 0, s, 1.0)
+
+
+def projection_inputs(p_crop: np.ndarray, p_masked: np.ndarray, ssd_scores: np.ndarray, *, top_k: int) -> np.ndarray:
+    """x per proposal: [top-k renormalised probabilities of the box crop, of the masked crop, SSD class scores]."""
+    return np.concatenate([top_k_renormalised(p_crop, top_k), top_k_renormalised(p_masked, top_k),
+                           np.atleast_2d(np.asarray(ssd_scores, dtype=np.float32))], axis=1)
+
+
+def conse_prior_map(class_emb: np.ndarray, coco_emb: np.ndarray, *, weight_crop: float,
+                    ssd_weight: float) -> np.ndarray:
+    """W0: ConSE's own linear map of x (box crop and masked crop through the ImageNet names with the fusion
+    weights, SSD scores through the COCO names), the ridge fit's prior."""
+    return np.concatenate([weight_crop * class_emb, (1.0 - weight_crop) * class_emb,
+                           ssd_weight * coco_emb]).astype(np.float32)
+
+
+def fit_ridge(X: np.ndarray, Y: np.ndarray, *, lam: float, W0: np.ndarray) -> np.ndarray:
+    """W = W0 + (X^T X + lam I)^-1 X^T (Y - X W0): least squares towards the targets Y, shrunk towards W0."""
+    if lam <= 0:
+        raise ValueError(f"lam must be positive, got {lam}")
+    X = np.asarray(X, dtype=np.float64)
+    A = X.T @ X + lam * np.eye(X.shape[1])
+    return (W0 + np.linalg.solve(A, X.T @ (np.asarray(Y, np.float64) - X @ W0))).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class TextProjection:
+    """A fitted map: f = normalize(x W) + blend normalize(f_ConSE); made for one ConSE recipe (``base_recipe``)."""
+
+    W: np.ndarray
+    blend: float
+    lam: float
+    base_recipe: str
+    command: str = ""
+
+    def __post_init__(self) -> None:
+        if self.W.ndim != 2 or not np.all(np.isfinite(self.W)):
+            raise ValueError(f"W must be a finite 2-D array, got shape {self.W.shape}")
+        if self.blend < 0:
+            raise ValueError(f"blend must be >= 0, got {self.blend}")
+
+    @property
+    def key(self) -> str:
+        """First 8 hex digits of sha256 over W and the blend: part of the recipe, so a refit invalidates b."""
+        h = hashlib.sha256(np.ascontiguousarray(self.W, dtype=np.float32).tobytes())
+        h.update(f"{self.blend:.6g}".encode())
+        return h.hexdigest()[:8]
+
+    def apply(self, X: np.ndarray, f_conse: np.ndarray) -> np.ndarray:
+        """The fused (unnormalised) vector of each row: normalize(x W) + blend normalize(f_ConSE)."""
+        X = np.atleast_2d(X)
+        if X.shape[1] != self.W.shape[0]:
+            raise ValueError(f"inputs have {X.shape[1]} features, the projection expects {self.W.shape[0]}")
+        # x holds at most 2 top_k + 80 non-zeros: gather those rows of W. A dense X @ W goes to multithreaded
+        # OpenBLAS, which spins for ~50 ms per frame when the cores are busy (0.4 ms when they are idle).
+        xw = np.zeros((len(X), self.W.shape[1]), dtype=np.float32)
+        for i, x in enumerate(X):
+            nz = np.flatnonzero(x)
+            xw[i] = np.einsum("k,kd->d", x[nz].astype(np.float32), self.W[nz])
+        return (_unit(xw) + self.blend * _unit(np.atleast_2d(f_conse))).astype(np.float32)
+
+
+def save_projection(proj: TextProjection, path: Path = PROJECTION_PATH) -> None:
+    """Write the projection (float32 W, no pickle)."""
+    np.savez_compressed(path, W=proj.W.astype(np.float32), blend=np.float64(proj.blend), lam=np.float64(proj.lam),
+                        base_recipe=np.array(proj.base_recipe), command=np.array(proj.command))
+
+
+def load_projection(path: Path = PROJECTION_PATH) -> TextProjection | None:
+    """The stored projection, or None when none is stored."""
+    if not path.exists():
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        return TextProjection(W=z["W"].astype(np.float32), blend=float(z["blend"]), lam=float(z["lam"]),
+                              base_recipe=str(z["base_recipe"]), command=str(z["command"]))

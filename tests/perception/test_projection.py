@@ -1,0 +1,67 @@
+"""The learned text-space projection of the embedded backend (services/perception/projection.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.perception.projection import (
+    TextProjection,
+    fit_ridge,
+    load_projection,
+    projection_inputs,
+    save_projection,
+    top_k_renormalised,
+)
+
+
+def test_top_k_keeps_the_k_largest_and_renormalises() -> None:
+    p = np.array([[0.1, 0.4, 0.2, 0.3], [0.0, 0.0, 0.0, 0.0]])
+    got = top_k_renormalised(p, 2)
+    assert np.allclose(got[0], [0.0, 0.4 / 0.7, 0.0, 0.3 / 0.7])
+    assert np.allclose(got[1], 0.0)  # nothing to renormalise: stays zero, no NaN
+
+
+def test_inputs_are_both_crops_then_the_ssd_scores() -> None:
+    x = projection_inputs(np.eye(3)[[0]], np.eye(3)[[2]], np.array([[0.5, 0.25]]), top_k=1)
+    assert x.tolist() == [[1, 0, 0, 0, 0, 1, 0.5, 0.25]]
+
+
+def test_ridge_recovers_an_exact_map_and_stays_at_the_prior_when_strong() -> None:
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(200, 6))
+    W_true = rng.normal(size=(6, 3))
+    W0 = np.zeros((6, 3))
+    assert np.abs(fit_ridge(X, X @ W_true, lam=1e-6, W0=W0) - W_true).max() < 1e-3
+    W_prior = rng.normal(size=(6, 3))
+    assert np.abs(fit_ridge(X, X @ W_true, lam=1e9, W0=W_prior) - W_prior).max() < 1e-3
+    with pytest.raises(ValueError, match="lam"):
+        fit_ridge(X, X @ W_true, lam=0.0, W0=W0)
+
+
+def test_projection_moves_a_systematic_confusion_onto_the_true_label() -> None:
+    # three "classifier classes" whose names sit at labels a, b, c; objects of label b always read as class 0
+    E = np.eye(3, dtype=np.float32)  # label embeddings a, b, c
+    X = np.array([[1.0, 0, 0]] * 20 + [[0, 0, 1.0]] * 20)  # b-objects -> class 0, c-objects -> class 2
+    Y = np.array([E[1]] * 20 + [E[2]] * 20)
+    W = fit_ridge(X, Y, lam=0.1, W0=E)  # prior: class i means label i (plain ConSE)
+    proj = TextProjection(W=W, blend=0.0, lam=0.1, base_recipe="r")
+    f = proj.apply(X[:1], X[:1] @ E)
+    assert int(np.argmax(f @ E.T)) == 1  # ConSE alone says a
+    # the zero-shot expert's weight pulls back towards ConSE's answer
+    f_blend = TextProjection(W=W, blend=3.0, lam=0.1, base_recipe="r").apply(X[:1], X[:1] @ E)
+    assert int(np.argmax(f_blend @ E.T)) == 0
+
+
+def test_projection_round_trips_and_its_key_changes_with_the_fit(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    proj = TextProjection(W=np.arange(12, dtype=np.float32).reshape(4, 3), blend=0.75, lam=3.0, base_recipe="r",
+                          command="cmd")
+    path = tmp_path / "p.npz"
+    save_projection(proj, path)
+    got = load_projection(path)
+    assert got is not None and np.array_equal(got.W, proj.W) and got.key == proj.key
+    assert (got.blend, got.lam, got.base_recipe, got.command) == (0.75, 3.0, "r", "cmd")
+    assert TextProjection(W=proj.W, blend=1.0, lam=3.0, base_recipe="r").key != proj.key
+    assert load_projection(tmp_path / "missing.npz") is None
+    with pytest.raises(ValueError, match="features"):
+        proj.apply(np.zeros((1, 5)), np.zeros((1, 3)))
