@@ -572,8 +572,11 @@ def fit_embedded(args: argparse.Namespace) -> None:
         from services.perception.projection import PROJECTION_PATH, projection_inputs, save_projection
 
         base = build_perceiver(dataclasses.replace(cfg, learned_projection=False), encoder=encoder).embedder
-        X = projection_inputs(np.array(col["p1"], np.float32), np.array(col["p2"], np.float32),
-                              np.array(col["ssd"], np.float32), top_k=cfg.conse_top_k)
+        w, a = base.fusion_weight_crop, base.ssd_weight  # type: ignore[attr-defined]
+        # p1 is the box crop's probabilities and p2 the masked crop's (the same row when only one is computed)
+        X = projection_inputs(np.array(col["p1"], np.float32) if w > 0 else None,
+                              np.array(col["p2"], np.float32) if w < 1 else None,
+                              np.array(col["ssd"], np.float32) if a > 0 else None, top_k=cfg.conse_top_k)
         cmd = f"bench/perception.py --fit-embedded {args.fit_embedded} " + " ".join(
             f"--set {s}" for s in parse_overrides_raw(args))
         proj, F, table = fit_projection(X=X, F_conse=F, y=y, is_object=np.array(col["obj"]), scene=scene,

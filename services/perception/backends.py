@@ -64,7 +64,7 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
         return Perceiver(backend="simulated", labels=cfg.vocabulary, detector=sensor, segmenter=sensor,
                          embedder=sensor, params=params)
     from .embedded import ConSEEmbedder, DepthProposer, SSDDetector, SSDExpert
-    from .projection import load_projection
+    from .projection import load_projections
 
     ssd = SSDDetector(score_threshold=cfg.ssd_score_threshold) if cfg.use_ssd else None
     proposer = DepthProposer(min_mask_pixels=cfg.min_mask_pixels, max_instance_extent_m=cfg.max_instance_extent_m,
@@ -75,6 +75,6 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
                         prior_adjust=cfg.prior_adjust, prior_power=cfg.prior_power, ssd_weight=cfg.ssd_expert_weight,
                         ssd=SSDExpert(tile=cfg.ssd_tile) if cfg.ssd_expert_weight > 0 else None,
                         visual_calibration=cfg.visual_calibration, fusion_weight_crop=params.fusion_weight_crop,
-                        projection=load_projection() if cfg.learned_projection else None)
+                        projections=load_projections() if cfg.learned_projection else None)
     return Perceiver(backend="embedded", labels=cfg.vocabulary, detector=proposer, segmenter=proposer, embedder=emb,
                      params=params)

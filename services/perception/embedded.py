@@ -34,8 +34,8 @@ Prior adjustment (Saerens et al., Neural Computation 2002), replacing the former
   --fit-embedded``), so b is computed at start-up for any vocabulary and tau; the core publishes it as
   ``Vocabulary.label_log_prior``. f_vis and e_c stay plain unit vectors of the centred MiniLM space (D = 384).
 Learned projection (``projection.py``, DeViSE-style, default on): f = normalize(x W) + beta normalize(f_ConSE)
-  with x the two crops' top-T probabilities and the SSD scores, W a ridge fit on the TRAINING scenes towards
-  ConSE's own map (``assets/embedded_projection.npz``); used only with the recipe it was fitted for.
+  with x the crops' top-T probabilities and the SSD scores, W a ridge fit on the TRAINING scenes towards ConSE's
+  own map (``assets/embedded_projection.npz``, one entry per recipe); used only with the recipe it was fitted for.
 Crops: the box crop with ``crop_margin`` context, and the masked crop (the mask's box, non-mask pixels filled with
   the box's mean colour with ``crop_fill="mean"``, black with "zero"); both are square-padded with the same fill
   and resized to the classifier's 280 x 280. All crops of a frame go through ``probabilities_batch`` in one call
@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import importlib.util
 import itertools
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import cv2
@@ -552,7 +552,8 @@ class ConSEEmbedder:
                  visual_prior: dict[str, np.ndarray] | None = None, prior_adjust: bool = True,
                  label_prior: tuple[np.ndarray, str] | None = None, ssd_weight: float = 0.0,
                  ssd: SSDExpert | None = None, prior_power: float = 0.0,
-                 label_counts: dict[str, int] | None = None, projection: TextProjection | None = None) -> None:
+                 label_counts: dict[str, int] | None = None,
+                 projections: Mapping[str, TextProjection] | None = None) -> None:
         from ai_edge_litert.interpreter import Interpreter
 
         folder = folder or models_dir()
@@ -603,10 +604,8 @@ class ConSEEmbedder:
         tag += f"-ssd{ssd_weight:g}t{self.ssd.tile}" if self.ssd is not None and ssd_weight > 0 else ""
         #: the ConSE recipe without a learned projection (what a stored projection must have been fitted on)
         self.base_recipe = f"conse-efficientnet-lite3-top{top_k}{tag}+{encoder.model_id}"
-        # the learned text-space map (projection.py) needs both crops and the SSD expert's scores
-        usable = (projection is not None and projection.base_recipe == self.base_recipe and 0 < fusion_weight_crop < 1
-                  and self.ssd is not None and self.ssd_weight > 0)
-        self.projection = projection if usable else None
+        # the learned text-space map (projection.py) fitted for exactly this recipe (crops, weights, SSD expert)
+        self.projection = (projections or {}).get(self.base_recipe)
         tag += f"-proj{self.projection.key}" if self.projection is not None else ""
         self.model_id = f"conse-efficientnet-lite3-top{top_k}{tag}+{encoder.model_id}"
         #: the recipe a stored label prior must have been made with (its proposals' f are this embedder's f)
@@ -772,8 +771,9 @@ class ConSEEmbedder:
         if ssd_scores is not None and self.ssd_weight > 0:
             raw = np.stack([self.combine(raw[i], ssd_scores[i]) for i in range(len(raw))]) if len(raw) else raw
         self.last_conse = raw
-        if self.projection is not None and ssd_scores is not None and len(raw) and 0 < w < 1:
-            x = projection_inputs(probs[0::per], probs[per - 1::per], ssd_scores, top_k=self.top_k)
+        if self.projection is not None and len(raw) and w == self.fusion_weight_crop:
+            x = projection_inputs(probs[0::per] if w > 0 else None, probs[per - 1::per] if w < 1 else None,
+                                  ssd_scores if self.ssd_weight > 0 else None, top_k=self.top_k)
             raw = self.projection.apply(x, raw)
         self.last_inputs = raw
         self.last_probs = (probs, per)  # the crops' probabilities (box crop first), for the benchmarks

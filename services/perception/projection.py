@@ -46,18 +46,31 @@ def top_k_renormalised(p: np.ndarray, k: int) -> np.ndarray:
     return out / np.where(s > 0, s, 1.0)
 
 
-def projection_inputs(p_crop: np.ndarray, p_masked: np.ndarray, ssd_scores: np.ndarray, *, top_k: int) -> np.ndarray:
-    """x per proposal: [top-k renormalised probabilities of the box crop, of the masked crop, SSD class scores]."""
-    return np.concatenate([top_k_renormalised(p_crop, top_k), top_k_renormalised(p_masked, top_k),
-                           np.atleast_2d(np.asarray(ssd_scores, dtype=np.float32))], axis=1)
+def projection_inputs(p_crop: np.ndarray | None, p_masked: np.ndarray | None, ssd_scores: np.ndarray | None, *,
+                      top_k: int) -> np.ndarray:
+    """x per proposal: [top-k renormalised probabilities of the box crop, of the masked crop, SSD class scores],
+    each part only when the recipe computes it (None: left out)."""
+    parts = [top_k_renormalised(p, top_k) for p in (p_crop, p_masked) if p is not None]
+    if ssd_scores is not None:
+        parts.append(np.atleast_2d(np.asarray(ssd_scores, dtype=np.float32)))
+    if not parts:
+        raise ValueError("a projection needs at least one input")
+    return np.concatenate(parts, axis=1)
 
 
-def conse_prior_map(class_emb: np.ndarray, coco_emb: np.ndarray, *, weight_crop: float,
+def conse_prior_map(class_emb: np.ndarray, coco_emb: np.ndarray | None, *, weight_crop: float,
                     ssd_weight: float) -> np.ndarray:
     """W0: ConSE's own linear map of x (box crop and masked crop through the ImageNet names with the fusion
-    weights, SSD scores through the COCO names), the ridge fit's prior."""
-    return np.concatenate([weight_crop * class_emb, (1.0 - weight_crop) * class_emb,
-                           ssd_weight * coco_emb]).astype(np.float32)
+    weights, SSD scores through the COCO names), the ridge fit's prior; the parts as ``projection_inputs`` has
+    them (box crop when weight_crop > 0, masked crop when < 1, SSD when its weight is > 0)."""
+    parts = []
+    if weight_crop > 0:
+        parts.append(weight_crop * class_emb)
+    if weight_crop < 1:
+        parts.append((1.0 - weight_crop) * class_emb)
+    if ssd_weight > 0 and coco_emb is not None:
+        parts.append(ssd_weight * coco_emb)
+    return np.concatenate(parts).astype(np.float32)
 
 
 def fit_ridge(X: np.ndarray, Y: np.ndarray, *, lam: float, W0: np.ndarray) -> np.ndarray:
@@ -106,16 +119,28 @@ class TextProjection:
         return (_unit(xw) + self.blend * _unit(np.atleast_2d(f_conse))).astype(np.float32)
 
 
-def save_projection(proj: TextProjection, path: Path = PROJECTION_PATH) -> None:
-    """Write the projection (float32 W, no pickle)."""
-    np.savez_compressed(path, W=proj.W.astype(np.float32), blend=np.float64(proj.blend), lam=np.float64(proj.lam),
-                        base_recipe=np.array(proj.base_recipe), command=np.array(proj.command))
-
-
-def load_projection(path: Path = PROJECTION_PATH) -> TextProjection | None:
-    """The stored projection, or None when none is stored."""
+def load_projections(path: Path = PROJECTION_PATH) -> dict[str, TextProjection]:
+    """base recipe -> its stored projection (one entry per recipe ``--fit-embedded`` was run for); {} when none."""
+    out: dict[str, TextProjection] = {}
     if not path.exists():
-        return None
+        return out
     with np.load(path, allow_pickle=False) as z:
-        return TextProjection(W=z["W"].astype(np.float32), blend=float(z["blend"]), lam=float(z["lam"]),
-                              base_recipe=str(z["base_recipe"]), command=str(z["command"]))
+        for k in z.files:
+            if k.startswith("base_recipe_"):
+                i = k.removeprefix("base_recipe_")
+                out[str(z[k])] = TextProjection(W=z[f"W_{i}"].astype(np.float32), blend=float(z[f"blend_{i}"]),
+                                                lam=float(z[f"lam_{i}"]), base_recipe=str(z[k]),
+                                                command=str(z[f"command_{i}"]))
+    return out
+
+
+def save_projection(proj: TextProjection, path: Path = PROJECTION_PATH) -> None:
+    """Store (or replace) the projection of ``proj.base_recipe``, keeping the other recipes' (float32, no pickle)."""
+    entries = load_projections(path)
+    entries[proj.base_recipe] = proj
+    arrays: dict[str, np.ndarray] = {}
+    for i, (recipe, p) in enumerate(sorted(entries.items())):
+        arrays.update({f"W_{i}": p.W.astype(np.float32), f"blend_{i}": np.float64(p.blend),
+                       f"lam_{i}": np.float64(p.lam), f"base_recipe_{i}": np.array(recipe),
+                       f"command_{i}": np.array(p.command)})
+    np.savez_compressed(path, **arrays)  # type: ignore[arg-type]

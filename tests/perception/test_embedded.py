@@ -333,7 +333,8 @@ def test_a_learned_projection_is_used_only_for_the_recipe_it_was_fitted_for(enco
     # every input maps to "lamp": what ConSE says about these crops no longer matters at blend 0
     W = np.tile(lamp, (2 * len(base.class_names) + len(ssd.names), 1))
     proj = TextProjection(W=W, blend=0.0, lam=1.0, base_recipe=base.base_recipe)
-    e = ConSEEmbedder(encoder=encoder, ssd=ssd, ssd_weight=0.5, prior_adjust=False, projection=proj)
+    e = ConSEEmbedder(encoder=encoder, ssd=ssd, ssd_weight=0.5, prior_adjust=False,
+                      projections={base.base_recipe: proj})
     assert e.projection is proj and f"-proj{proj.key}" in e.recipe and e.base_recipe == base.recipe
     frame, _ = synthetic_frame(width=320, height=240)
     props = DepthProposer(min_mask_pixels=60, max_instance_extent_m=0.9, max_depth_m=8.0,
@@ -341,8 +342,15 @@ def test_a_learned_projection_is_used_only_for_the_recipe_it_was_fitted_for(enco
     f = e.embed_instances(frame, props, fusion_weight_crop=0.75, labels=["lamp", "mug"])
     assert len(f) == 3 and np.allclose(f @ lamp, 1.0, atol=1e-5)
     assert not np.allclose(e.last_conse, e.last_inputs)  # the ConSE vectors are kept for the fit
-    other = TextProjection(W=W, blend=0.0, lam=1.0, base_recipe="another recipe")
-    e2 = ConSEEmbedder(encoder=encoder, ssd=ssd, ssd_weight=0.5, prior_adjust=False, projection=other)
-    assert e2.projection is None and e2.recipe == base.recipe
-    e3 = ConSEEmbedder(encoder=encoder, ssd=None, ssd_weight=0.0, prior_adjust=False, projection=proj)
-    assert e3.projection is None  # the projection reads the SSD expert's scores
+    # a crop-only recipe without the SSD expert is another recipe: this projection is not used for it
+    e2 = ConSEEmbedder(encoder=encoder, ssd=None, ssd_weight=0.0, prior_adjust=False, fusion_weight_crop=1.0,
+                       projections={base.base_recipe: proj})
+    assert e2.projection is None and "-proj" not in e2.recipe
+    # its own projection (crop probabilities only) is
+    W1 = np.tile(lamp, (len(base.class_names), 1))
+    p1 = TextProjection(W=W1, blend=0.0, lam=1.0, base_recipe=e2.base_recipe)
+    e3 = ConSEEmbedder(encoder=encoder, ssd=None, ssd_weight=0.0, prior_adjust=False, fusion_weight_crop=1.0,
+                       projections={e2.base_recipe: p1, base.base_recipe: proj})
+    assert e3.projection is p1
+    f3 = e3.embed_instances(frame, props, fusion_weight_crop=1.0, labels=["lamp", "mug"])
+    assert np.allclose(f3 @ lamp, 1.0, atol=1e-5)

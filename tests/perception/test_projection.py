@@ -7,8 +7,9 @@ import pytest
 
 from services.perception.projection import (
     TextProjection,
+    conse_prior_map,
     fit_ridge,
-    load_projection,
+    load_projections,
     projection_inputs,
     save_projection,
     top_k_renormalised,
@@ -25,6 +26,17 @@ def test_top_k_keeps_the_k_largest_and_renormalises() -> None:
 def test_inputs_are_both_crops_then_the_ssd_scores() -> None:
     x = projection_inputs(np.eye(3)[[0]], np.eye(3)[[2]], np.array([[0.5, 0.25]]), top_k=1)
     assert x.tolist() == [[1, 0, 0, 0, 0, 1, 0.5, 0.25]]
+    assert projection_inputs(np.eye(3)[[1]], None, None, top_k=1).tolist() == [[0, 1, 0]]  # crop-only recipe
+    with pytest.raises(ValueError, match="at least one"):
+        projection_inputs(None, None, None, top_k=1)
+
+
+def test_prior_map_has_the_parts_of_the_recipe() -> None:
+    C, K = np.ones((4, 2)), 2 * np.ones((3, 2))
+    assert conse_prior_map(C, K, weight_crop=0.75, ssd_weight=0.5).shape == (11, 2)
+    assert conse_prior_map(C, K, weight_crop=1.0, ssd_weight=0.0).tolist() == C.tolist()
+    both = conse_prior_map(C, None, weight_crop=0.25, ssd_weight=0.5)
+    assert both.shape == (8, 2) and both[0, 0] == 0.25 and both[4, 0] == 0.75
 
 
 def test_ridge_recovers_an_exact_map_and_stays_at_the_prior_when_strong() -> None:
@@ -53,15 +65,19 @@ def test_projection_moves_a_systematic_confusion_onto_the_true_label() -> None:
     assert int(np.argmax(f_blend @ E.T)) == 0
 
 
-def test_projection_round_trips_and_its_key_changes_with_the_fit(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_projections_are_stored_per_recipe_and_the_key_changes_with_the_fit(tmp_path) -> None:  # type: ignore[no-untyped-def]
     proj = TextProjection(W=np.arange(12, dtype=np.float32).reshape(4, 3), blend=0.75, lam=3.0, base_recipe="r",
                           command="cmd")
     path = tmp_path / "p.npz"
     save_projection(proj, path)
-    got = load_projection(path)
-    assert got is not None and np.array_equal(got.W, proj.W) and got.key == proj.key
+    save_projection(TextProjection(W=np.ones((2, 3), np.float32), blend=0.0, lam=1.0, base_recipe="fast"), path)
+    save_projection(TextProjection(W=np.zeros((2, 3), np.float32), blend=0.0, lam=1.0, base_recipe="fast"), path)
+    stored = load_projections(path)
+    assert set(stored) == {"r", "fast"} and not stored["fast"].W.any()  # replaced, the other kept
+    got = stored["r"]
+    assert np.array_equal(got.W, proj.W) and got.key == proj.key
     assert (got.blend, got.lam, got.base_recipe, got.command) == (0.75, 3.0, "r", "cmd")
     assert TextProjection(W=proj.W, blend=1.0, lam=3.0, base_recipe="r").key != proj.key
-    assert load_projection(tmp_path / "missing.npz") is None
+    assert load_projections(tmp_path / "missing.npz") == {}
     with pytest.raises(ValueError, match="features"):
         proj.apply(np.zeros((1, 5)), np.zeros((1, 3)))
