@@ -87,7 +87,7 @@ class PerceptionConfig:
     #: (fit on its even scenes, scored on its odd ones; 1 makes "mug" absorb 25% of the errors).
     prior_power: float = 0.5
     #: The learned map of the classifier outputs into the text space (projection.py), fused with ConSE; used when
-    #: the stored one (assets/embedded_projection.npz) was fitted for this recipe (both crops, the SSD expert).
+    #: assets/embedded_projection.npz holds one fitted for this recipe (crops, fusion weight, SSD expert).
     learned_projection: bool = True
     #: Largest extent (m) an instance may have; bigger clusters are structure (walls, furniture sides).
     max_instance_extent_m: float = 0.9
