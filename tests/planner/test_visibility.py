@@ -103,6 +103,7 @@ def test_union_cells_matches_painting_each_rectangle() -> None:
     painted = np.zeros((n_groups, h, w), dtype=bool)
     for g, a, b, c, d in zip(group, j0, j1, k0, k1, strict=True):
         painted[g, a : b + 1, c : d + 1] = True
-    got = union_cells(group, k0, k1, j0, j1, n_groups=n_groups, grid_h=h, grid_w=w)
+    g, cell = union_cells(group, k0, k1, j0, j1, n_groups=n_groups, grid_h=h, grid_w=w)
+    got = (g, cell // w, cell % w)
     for axis_got, axis_want in zip(got, np.nonzero(painted), strict=True):
         np.testing.assert_array_equal(axis_got, axis_want)
