@@ -107,3 +107,64 @@ def test_union_cells_matches_painting_each_rectangle() -> None:
     got = (g, cell // w, cell % w)
     for axis_got, axis_want in zip(got, np.nonzero(painted), strict=True):
         np.testing.assert_array_equal(axis_got, axis_want)
+
+
+def _brute_force_vis(lo: np.ndarray, hi: np.ndarray, enclosing: np.ndarray, xy: np.ndarray, yaw: np.ndarray,
+                     ray_cam: np.ndarray, max_range: float) -> np.ndarray:
+    """Every ray of every candidate, cast against two scenes built here (occluding boxes; enclosing boxes for the
+    rays that hit no occluding box in range), camera poses from common.geometry."""
+    import open3d as o3d
+
+    from services.planner.visibility import _BOX_TRIANGLES, box_corners
+
+    def scene(ids: np.ndarray):  # type: ignore[no-untyped-def]
+        s = o3d.t.geometry.RaycastingScene()
+        verts = box_corners(lo[ids], hi[ids]).reshape(-1, 3).astype(np.float32)
+        tris = (_BOX_TRIANGLES[None] + 8 * np.arange(len(ids), dtype=np.uint32)[:, None, None]).reshape(-1, 3)
+        s.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(tris))
+        return s
+
+    occ_ids, enc_ids = np.flatnonzero(~enclosing), np.flatnonzero(enclosing)
+    scenes = [(scene(ids), ids) for ids in (occ_ids, enc_ids) if len(ids)]
+    n_rays = len(ray_cam.reshape(-1, 3))
+    out = np.zeros((len(xy), len(lo)))
+    for c in range(len(xy)):
+        R = camera_pose(x_m=xy[c, 0], y_m=xy[c, 1], yaw_rad=yaw[c], height_m=H_CAM, pitch_rad=0.2)[:3, :3]
+        d = ray_cam.reshape(-1, 3) @ R.T
+        rays = np.concatenate([np.tile([xy[c, 0], xy[c, 1], H_CAM], (len(d), 1)), d], axis=1).astype(np.float32)
+        node = np.full(n_rays, -1)
+        for s, ids in scenes:
+            rest = np.flatnonzero(node < 0)
+            res = s.cast_rays(o3d.core.Tensor(rays[rest]))
+            t, prim = res["t_hit"].numpy(), res["primitive_ids"].numpy()
+            ok = t <= max_range
+            node[rest[ok]] = ids[prim[ok] // 12]
+        out[c] = np.bincount(node[node >= 0], minlength=len(lo)) / n_rays
+    return out
+
+
+def test_candidates_sharing_an_xy_match_one_at_a_time_and_a_brute_force_cast() -> None:
+    # Lattice points with several headings each (runs sharing one xy, few distinct yaws: the direction table), then
+    # views with yaws of their own; boxes around the cameras, two of them enclosing another box's centre.
+    rng = np.random.default_rng(7)
+    centers = rng.uniform([-3.0, -3.0, 0.3], [3.0, 3.0, 1.6], size=(25, 3))
+    half = rng.uniform(0.05, 0.4, size=(25, 3))
+    lo, hi = centers - half, centers + half
+    for k in (0, 1):  # a shelf around node k + 2
+        lo[k], hi[k] = centers[k + 2] - 0.6, centers[k + 2] + 0.6
+        centers[k] = centers[k + 2] + 0.01
+    vm = VisibilityModel(lo, hi, intrinsics=INTR, camera_height_m=H_CAM, camera_pitch_rad=0.2, stride_px=10,
+                         max_range_m=3.0, centers=centers)
+    assert vm.enclosing.sum() >= 2 and (~vm.enclosing).sum() > 0
+    points = rng.uniform(-2.5, 2.5, size=(6, 2))
+    headings = np.linspace(-math.pi, math.pi, 4, endpoint=False)
+    xy = np.concatenate([np.repeat(points, 4, axis=0), rng.uniform(-2.5, 2.5, size=(5, 2))])
+    yaw = np.concatenate([np.tile(headings, 6), rng.uniform(-math.pi, math.pi, 5)])
+    grouped = vm.compute(xy, yaw)
+    assert grouped.sum() > 0
+    one_at_a_time = np.concatenate([vm.compute(xy[c : c + 1], yaw[c : c + 1]) for c in range(len(xy))])
+    np.testing.assert_array_equal(grouped, one_at_a_time)
+    perm = rng.permutation(len(xy))  # duplicates of an xy no longer adjacent
+    np.testing.assert_array_equal(vm.compute(xy[perm], yaw[perm]), grouped[perm])
+    brute = _brute_force_vis(lo, hi, vm.enclosing, xy, yaw, vm.ray_cam, 3.0)
+    np.testing.assert_allclose(grouped, brute, atol=1e-7)
