@@ -15,8 +15,7 @@ Exactness-preserving shortcuts, all vectorised (no per-ray Python loop):
 - Vis is written only where some ray hit (sorted hit keys), not through a dense count array.
 Deviation (``enclosing_boxes_occlude=False``, the default): a box that contains another node's centre (a shelf
 around its objects) does not occlude; it is visible through rays that hit no other box. The paper's rule
-(every box occludes) is ``enclosing_boxes_occlude=True``. Every ray is cast once against all boxes; only a ray whose
-first hit (in range) is an enclosing box is cast again against the occluding ones.
+(every box occludes) is ``enclosing_boxes_occlude=True``.
 """
 
 from __future__ import annotations
@@ -108,8 +107,9 @@ class _BoxScene:
         """(M, 6) rays -> (box index or -1, hit distance) per ray."""
         out = self.scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, dtype=np.float32)))
         t_hit = out["t_hit"].numpy()
-        box = (out["primitive_ids"].numpy() // 12).astype(np.int64)
-        box[~np.isfinite(t_hit)] = -1
+        prim = out["primitive_ids"].numpy().astype(np.int64)
+        hit = np.isfinite(t_hit)
+        box = np.where(hit, prim // 12, -1)
         return box, t_hit
 
 
@@ -157,11 +157,10 @@ class VisibilityModel:
             self.enclosing = np.zeros(self.n_nodes, dtype=bool)
         self._occ_ids = np.flatnonzero(~self.enclosing)
         self._enc_ids = np.flatnonzero(self.enclosing)
-        # Every box in one scene (node order); the occluding ones alone as well, cast again for the rays whose first
-        # hit is an enclosing box (only needed when there are both kinds).
-        self._scene_all = _BoxScene(self.box_min, self.box_max) if self.n_nodes else None
         self._scene_occ = _BoxScene(self.box_min[self._occ_ids], self.box_max[self._occ_ids]) if len(
-            self._occ_ids) and len(self._enc_ids) else None
+            self._occ_ids) else None
+        self._scene_enc = _BoxScene(self.box_min[self._enc_ids], self.box_max[self._enc_ids]) if len(
+            self._enc_ids) else None
         self._radius = 0.5 * np.linalg.norm(self.box_max - self.box_min, axis=1)
         self._tree = cKDTree(self.centers[:, :2]) if self.n_nodes else None
         self.last_rays_cast = 0
@@ -302,22 +301,20 @@ class VisibilityModel:
         return vis
 
     def _cast(self, rays: np.ndarray) -> np.ndarray:
-        """Node index of each ray's first hit (-1 for none), honouring range and the enclosing-box rule.
-
-        One cast against every box gives each ray's first hit; only a ray whose first hit (in range) is an enclosing
-        box is cast again against the occluding boxes: one of those behind it, in range, takes the ray."""
+        """Node index of each ray's first hit (-1 for none), honouring range and the enclosing-box rule."""
         node = np.full(len(rays), -1, dtype=np.int64)
-        assert self._scene_all is not None
-        box, t_hit = self._scene_all.first_hit(rays)
-        idx = np.flatnonzero(t_hit <= self.max_range_m) if self.max_range_m is not None else np.flatnonzero(box >= 0)
-        first = box[idx]
-        node[idx] = first
         if self._scene_occ is not None:
-            again = idx[self.enclosing[first]]
-            if len(again):
-                box, t_hit = self._scene_occ.first_hit(rays[again])
+            box, t_hit = self._scene_occ.first_hit(rays)
+            ok = box >= 0
+            if self.max_range_m is not None:
+                ok &= t_hit <= self.max_range_m
+            node[ok] = self._occ_ids[box[ok]]
+        if self._scene_enc is not None:
+            rest = np.flatnonzero(node < 0)
+            if len(rest):
+                box, t_hit = self._scene_enc.first_hit(rays[rest])
                 ok = box >= 0
                 if self.max_range_m is not None:
                     ok &= t_hit <= self.max_range_m
-                node[again[ok]] = self._occ_ids[box[ok]]
+                node[rest[ok]] = self._enc_ids[box[ok]]
         return node
