@@ -85,9 +85,9 @@ def union_cells(group: np.ndarray, k0: np.ndarray, k1: np.ndarray, j0: np.ndarra
     end = np.cumsum(area, dtype=np.int64)
     rect = np.repeat(np.arange(len(area), dtype=it), area)
     offset = np.arange(len(rect), dtype=it if len(rect) < 2**31 else np.int64) - (end - area).astype(it)[rect]
-    w = width[rect]
-    row, col = np.divmod(offset, w)
-    flat = (group.astype(it)[rect] * grid_h + j0[rect] + row) * grid_w + k0[rect] + col
+    base = (group.astype(it) * grid_h + j0) * grid_w + k0  # each rectangle's first cell
+    row, col = np.divmod(offset, width[rect])
+    flat = base[rect] + row * it(grid_w) + col
     mask = np.zeros(n_groups * n_cells, dtype=bool)
     mask[flat] = True
     cell = np.flatnonzero(mask).astype(it)
@@ -104,13 +104,9 @@ class _BoxScene:
         self.scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(tris))
 
     def first_hit(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(M, 6) rays -> (box index or -1, hit distance) per ray."""
+        """(M, 6) rays -> (box index, hit distance: inf where the ray hits nothing, its box index then invalid)."""
         out = self.scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, dtype=np.float32)))
-        t_hit = out["t_hit"].numpy()
-        prim = out["primitive_ids"].numpy().astype(np.int64)
-        hit = np.isfinite(t_hit)
-        box = np.where(hit, prim // 12, -1)
-        return box, t_hit
+        return out["primitive_ids"].numpy() // 12, out["t_hit"].numpy()
 
 
 class VisibilityModel:
@@ -303,18 +299,16 @@ class VisibilityModel:
     def _cast(self, rays: np.ndarray) -> np.ndarray:
         """Node index of each ray's first hit (-1 for none), honouring range and the enclosing-box rule."""
         node = np.full(len(rays), -1, dtype=np.int64)
+        # t_hit is inf for a miss: compare with the largest float32 when there is no range limit.
+        max_range = self.max_range_m if self.max_range_m is not None else float(np.finfo(np.float32).max)
         if self._scene_occ is not None:
             box, t_hit = self._scene_occ.first_hit(rays)
-            ok = box >= 0
-            if self.max_range_m is not None:
-                ok &= t_hit <= self.max_range_m
-            node[ok] = self._occ_ids[box[ok]]
+            hit = np.flatnonzero(t_hit <= max_range)
+            node[hit] = self._occ_ids[box[hit]]
         if self._scene_enc is not None:
             rest = np.flatnonzero(node < 0)
             if len(rest):
                 box, t_hit = self._scene_enc.first_hit(rays[rest])
-                ok = box >= 0
-                if self.max_range_m is not None:
-                    ok &= t_hit <= self.max_range_m
-                node[rest[ok]] = self._enc_ids[box[ok]]
+                hit = np.flatnonzero(t_hit <= max_range)
+                node[rest[hit]] = self._enc_ids[box[hit]]
         return node

@@ -73,6 +73,8 @@ def test_out_of_range_is_not_seen() -> None:
     far = ((5.0, -0.5, H_CAM - 0.5), (5.2, 0.5, H_CAM + 0.5))
     assert model([far], max_range_m=4.0).compute(np.zeros((1, 2)), np.zeros(1))[0, 0] == 0.0
     assert model([far], max_range_m=6.0).compute(np.zeros((1, 2)), np.zeros(1))[0, 0] > 0.0
+    unlimited = model([far, TARGET], max_range_m=None).compute(np.zeros((1, 2)), np.zeros(1))[0]
+    assert unlimited[1] == pytest.approx(25 / 100) and unlimited[0] == 0.0  # the target hides the far box
 
 
 def test_enclosing_box_rule() -> None:
