@@ -83,8 +83,9 @@ def union_cells(group: np.ndarray, k0: np.ndarray, k1: np.ndarray, j0: np.ndarra
     width = k1.astype(it) - k0 + 1
     area = width * (j1.astype(it) - j0 + 1)
     end = np.cumsum(area, dtype=np.int64)
+    ot = it if (int(end[-1]) if len(end) else 0) < 2**31 else np.int64  # enumerated cells
     rect = np.repeat(np.arange(len(area), dtype=it), area)
-    offset = np.arange(len(rect), dtype=it if len(rect) < 2**31 else np.int64) - (end - area).astype(it)[rect]
+    offset = np.arange(len(rect), dtype=ot) - (end - area).astype(ot)[rect]
     base = (group.astype(it) * grid_h + j0) * grid_w + k0  # each rectangle's first cell
     row, col = np.divmod(offset, width[rect])
     flat = base[rect] + row * it(grid_w) + col
