@@ -196,7 +196,7 @@ def main() -> None:
             cache.write_text(json.dumps({"rows": rows, "q_rows": [(n, o, b, q.tolist(), t)
                                                                   for n, o, b, q, t in q_rows]}))
     target = error_stats(rows)  # type: ignore[arg-type]
-    print(f"embedded on {len(data)} train scenes x {args.views} views: " + json.dumps(target), flush=True)
+    print(f"embedded on {len(data)} scenes x {args.views} views: " + json.dumps(target), flush=True)
     kappa = fit_kappa(q_rows, seed=args.seed)
     print(f"evidence_per_view: kappa {kappa['kappa']} on {kappa['cases']} view prefixes", flush=True)
     sims = {name: build_perceiver(PerceptionConfig(backend="simulated", vocabulary=vocab), encoder=encoder)

@@ -30,8 +30,8 @@ Errors (``errors``):
       f_vis = normalize(g_s ((1 - beta_o) e_view + beta_o e_c'_o) + eta xi)
   so repeated views from one place repeat their error, and an object with a large beta_o is seen as c'_o from
   everywhere. RHO, PERSIST and ETA_0 are fitted so that per-view top-1, the concentration of each object's errors on
-  one label and their persistence across nearby views match what ``embedded`` measures on the training scenes
-  (bench/fit_sensor.py).
+  one label and their persistence across nearby views match what ``embedded`` measures on scenes that none of its
+  fitted parts saw (bench/fit_sensor.py; the val suite, see below).
 The noise floor ETA_0 keeps even a perfect view (s = 1) from being the true label's embedding itself: with the
 calibrated tau (temperature scaling, bench/perception.py --calibrate) such a view gives q(true) about 0.9, not 1,
 and is wrong now and then with a small margin, as a real detector is; before this floor (ETA_0 = 0, g_s = 1) every
@@ -64,13 +64,14 @@ S_FLOOR = 0.1  # signal weight at s = 0
 ERROR_MODES = ("correlated", "independent")
 VIEW_CELL_RAD = math.pi / 8  # viewpoint cells: 22.5 degree bearing sectors around the object ...
 RANGE_CELL = math.log(2.0)  # ... and range octaves
-# Correlated mode, fitted to embedded (issue 14's final backend) on 10 train scenes x 16 views (bench/fit_sensor.py,
-# docs/data/fit_sensor_train.txt): embedded top-1 0.51, error concentration 0.64, persistence 0.27; this sensor
-# 0.44, 0.60, 0.21 (the best point lies on the edge of the range: RHO and PERSIST at 1; real errors are more
-# persistent still, while this sensor names fewer views right).
+# Correlated mode, fitted to embedded with the learned projection on 10 VAL scenes x 16 views (bench/fit_sensor.py,
+# docs/data/fit_sensor_val.txt; val, because the projection was fitted on the train scenes and is in-sample there:
+# top-1 0.82): embedded top-1 0.755, error concentration 0.68, persistence 0.36; this sensor 0.62, 0.60, 0.23 (the
+# best point has no noise floor at all, ETA_0 = 0: it names fewer views right, while real errors concentrate on
+# one wrong label and repeat from nearby views more). Before the projection: RHO 1, PERSIST 1, ETA_0 0.5.
 RHO = 1.0  # share of a view's randomness that its viewpoint cell shares (1: a cell's views err alike)
-PERSIST = 1.0  # largest persistent bias of an object towards its confuser
-ETA_0_CORRELATED = 0.5  # the noise floor of the correlated mode
+PERSIST = 0.6  # largest persistent bias of an object towards its confuser
+ETA_0_CORRELATED = 0.0  # the noise floor of the correlated mode
 
 
 def sensor_quality(*, visible_fraction: float, area_px: float, view_angle_rad: float, flatness: float) -> float:

@@ -132,8 +132,10 @@ def _agreement(sensor: SimulatedSensor) -> float:
 
 
 def test_correlated_errors_repeat_from_one_viewpoint(encoder) -> None:  # type: ignore[no-untyped-def]
-    # 1.0 with the fitted RHO = 1 (a cell's views share their randomness); 0.56 with the correlation turned off
-    assert _agreement(SimulatedSensor(encoder=encoder, seed=7, errors="correlated")) > 0.75
-    assert _agreement(SimulatedSensor(encoder=encoder, seed=7, errors="correlated", rho=0.0, persist=0.0)) < 0.6
+    # 1.0 with the fitted RHO = 1 (a cell's views share their randomness); 0.61 with the correlation turned off
+    # (0.56 at the former noise floor ETA_0 = 0.5: less noise, more chance agreement)
+    corr = _agreement(SimulatedSensor(encoder=encoder, seed=7, errors="correlated"))
+    uncorr = _agreement(SimulatedSensor(encoder=encoder, seed=7, errors="correlated", rho=0.0, persist=0.0))
+    assert corr > 0.9 and uncorr < 0.7
     with pytest.raises(ValueError, match="errors"):
         SimulatedSensor(encoder=encoder, errors="sometimes")
