@@ -461,7 +461,12 @@ def synonym_vocabulary(vocab: list[str]) -> list[str]:
 def eval_frames(args: argparse.Namespace) -> dict:
     """The embedded backend (current config plus ``--set`` overrides) on cached frames: object top-1 on matched
     instances (greedy mask IoU >= 0.5), the share of the errors each label absorbs, furniture top-1, precision, ms
-    per frame; with ``--collect`` also every prediction's fused ConSE inputs for ``--fit-embedded``."""
+    per frame; with ``--collect`` also every prediction's fused ConSE inputs for ``--fit-embedded``. Detection:
+    recall per kind and furniture label, unmatched predictions by cause (``bench/segmentation.py``)."""
+    from segmentation import load_alone, print_summary, summary, tally
+
+    alone = load_alone(getattr(args, "alone", None))
+    det: dict = defaultdict(int)
     encoder = MiniLMEncoder()
     overrides = parse_overrides(args.set)
     c: dict = defaultdict(int)
@@ -486,6 +491,8 @@ def eval_frames(args: argparse.Namespace) -> dict:
             ms.append(1000 * (time.perf_counter() - t0))
             masks = full_masks(obs, seg.shape)
             mt = match(masks, seg, present)
+            views = alone.get(meta["scene"])
+            tally(det, masks, mt, seg, objs, alone=None if views is None else views[frame.frame_id])
             c["pred"] += len(masks)
             c["pred_matched"] += len(mt)
             for i, o in enumerate(obs.observations):
@@ -531,7 +538,8 @@ def eval_frames(args: argparse.Namespace) -> dict:
            "furniture": c["furniture_label_total"], "precision": c["pred_matched"] / max(1, c["pred"]),
            "predictions": c["pred"], "max_error_share": hubs[0][1] / errors if hubs else 0.0,
            "hubs": [(k, v, round(v / errors, 3)) for k, v in hubs[:5]], "median_ms": float(np.median(ms)),
-           "n_frames": len(ms)}
+           "n_frames": len(ms), "detection": summary(det)}
+    print_summary(res["detection"])
     if args.collect:
         res["_collected"] = collected
     return res
@@ -721,6 +729,7 @@ def main() -> None:
     ap.add_argument("--make-prior", action="store_true", help="write assets/embedded_visual_prior.npz")
     ap.add_argument("--render-frames", default=None, help="write random views of --scenes to this folder")
     ap.add_argument("--eval-frames", default=None, help="label benchmark on cached frames (comma-separated folders)")
+    ap.add_argument("--alone", default=None, help="--eval-frames: pixels rendered alone (bench/segmentation.py)")
     ap.add_argument("--set", action="append", default=[], help="PerceptionConfig override key=value (repeatable)")
     ap.add_argument("--out", default=None, help="--eval-frames: also write the JSON result here")
     ap.add_argument("--fit-embedded", default=None, help="fit the embedded label prior and tau on cached TRAIN frames")
