@@ -45,6 +45,11 @@ PLANE_TOL_M = 0.012
 PLANE_MIN_SHARE = 0.005  # a support plane holds at least this share of the valid pixels
 FLOOR_CLEAR_M = 0.03  # world z above which a pixel is not floor (the world frame is gravity-aligned, floor z = 0)
 STRUCT_MARGIN_M = 0.04  # a structure's prism: footprint and top of its support planes plus this
+#: an up-facing surface this far above the floor (and below FLOOR_CLEAR_M) is a low platform, not floor (issue 14:
+#: a tray's floor is 1 cm up; the rendered floor's up-facing pixels lie within 0.6 mm of z = 0 at the 99.9th
+#: percentile, train frames)
+LOW_STEP_M = 0.005
+LOW_MARGIN_M = 0.01  # a low structure's footprint (of its rim, already) plus this
 
 
 def point_map(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float, T_world_cam: np.ndarray) -> np.ndarray:
@@ -153,8 +158,11 @@ class DepthProposer:
 
     def __init__(self, *, min_mask_pixels: int, max_instance_extent_m: float, max_depth_m: float,
                  ssd: SSDDetector | None = None, propose_structures: bool = True,
-                 drop_wall_fragments: bool = True) -> None:
+                 drop_wall_fragments: bool = True, propose_low_structures: bool = True,
+                 find_top_boards: bool = True) -> None:
         self.propose_structures = propose_structures
+        self.propose_low_structures = propose_low_structures
+        self.find_top_boards = find_top_boards
         self.drop_wall_fragments = drop_wall_fragments
         self.min_mask_pixels = min_mask_pixels
         self.max_extent_m = max_instance_extent_m
@@ -206,7 +214,11 @@ class DepthProposer:
             for hz in planes:
                 plane_px |= up & (np.abs(heights - hz) < PLANE_TOL_M)
             structures = structure_proposals(P, valid=valid, plane_px=plane_px, edges=edges, taken=out,
-                                             planes=planes, min_seed_px=max(self.min_mask_pixels, plane_min // 2))
+                                             planes=planes, min_seed_px=max(self.min_mask_pixels, plane_min // 2),
+                                             horizontal=up if self.find_top_boards else None)
+            if self.propose_low_structures:
+                structures += low_structure_proposals(P, up=up, valid=valid, edges=edges, taken=out + structures,
+                                                      floor_z=min(planes), min_seed_px=self.min_mask_pixels)
             out = [p for p in out if not p.extras.get("absorbed")] + structures
         return out
 
@@ -240,7 +252,8 @@ class DepthProposer:
 
 
 def structure_proposals(P: np.ndarray, *, valid: np.ndarray, plane_px: np.ndarray, edges: np.ndarray,
-                        taken: Sequence[Proposal], planes: Sequence[float], min_seed_px: int) -> list[Proposal]:
+                        taken: Sequence[Proposal], planes: Sequence[float], min_seed_px: int,
+                        horizontal: np.ndarray | None = None) -> list[Proposal]:
     """Class-agnostic proposals of supporting structures (furniture), step 6 of the module docstring.
 
     ``P`` is the (H, W, 3) world point map, ``plane_px`` the up-facing pixels on the support planes at heights
@@ -248,7 +261,8 @@ def structure_proposals(P: np.ndarray, *, valid: np.ndarray, plane_px: np.ndarra
     of seed components whose xy footprints overlap, with ``extras["structure"] = 1``. An object proposal that is
     a piece of the structure (>= 80% inside its prism, and reaching below its lowest board or spanning the gap
     between two of its boards: side panels; objects stand on boards) is merged into it and marked
-    ``extras["absorbed"] = 1``.
+    ``extras["absorbed"] = 1``. ``horizontal`` (pixels with |n_z| > UP_NORMAL_Z), when given: the structure's
+    top board may be one too small to be a support plane (``top_board_height``).
     """
     z = P[..., 2]
     cand = valid & (z > FLOOR_CLEAR_M)
@@ -267,30 +281,28 @@ def structure_proposals(P: np.ndarray, *, valid: np.ndarray, plane_px: np.ndarra
         # up-facing) yet keeps the boards' ends, which reach the side panels
         lo, hi = np.percentile(pts[:, :2], [0.5, 99.5], axis=0)
         boxes.append((lo - STRUCT_MARGIN_M, hi + STRUCT_MARGIN_M, float(np.percentile(pts[:, 2], 98))))
-    # union of seeds with overlapping footprints (a shelf's boards, seen apart through its openings)
-    group = list(range(len(boxes)))
-
-    def root(i: int) -> int:
-        while group[i] != i:
-            i = group[i]
-        return i
-
-    for i in range(len(boxes)):
-        for j in range(i + 1, len(boxes)):
-            if np.all(boxes[i][0] <= boxes[j][1]) and np.all(boxes[j][0] <= boxes[i][1]):
-                group[root(j)] = root(i)
     out: list[Proposal] = []
-    for r in sorted({root(i) for i in range(len(boxes))}):
-        members = [i for i in range(len(boxes)) if root(i) == r]
+    # union of seeds with overlapping footprints (a shelf's boards, seen apart through its openings)
+    for members in overlapping_groups([(b[0], b[1]) for b in boxes]):
         lo = np.min([boxes[i][0] for i in members], axis=0)
         hi = np.max([boxes[i][1] for i in members], axis=0)
-        top = max(boxes[i][2] for i in members) + STRUCT_MARGIN_M
-        prism = ((P[..., 0] >= lo[0]) & (P[..., 0] <= hi[0]) & (P[..., 1] >= lo[1]) & (P[..., 1] <= hi[1])
-                 & (z <= top) & (z > FLOOR_CLEAR_M))
-        inside = cand & prism
-        seed_z = z[seed_px & np.isin(comp, [seeds[i] for i in members])]
+        in_group = np.isin(comp, [seeds[i] for i in members])
+        seed_z = z[seed_px & in_group]
         boards = sorted(hz for hz in planes if hz > FLOOR_CLEAR_M
                         and int((np.abs(seed_z - hz) < PLANE_TOL_M).sum()) >= min_seed_px // 2)
+        top = max(boxes[i][2] for i in members)
+        footprint = (P[..., 0] >= lo[0]) & (P[..., 0] <= hi[0]) & (P[..., 1] >= lo[1]) & (P[..., 1] <= hi[1])
+        if horizontal is not None:
+            # A board too thin in the image to be a support plane (a top board seen edge-on, or from below its
+            # underside) still bounds the structure: without it the prism stopped at the highest support plane
+            # and the compartment above (back panel, side panels) was proposed as objects (issue 14).
+            extra = top_board_height(z[horizontal & in_group & footprint], above=top + PLANE_TOL_M)
+            if extra is not None:
+                top = extra
+                boards.append(extra)
+        top += STRUCT_MARGIN_M
+        prism = footprint & (z <= top) & (z > FLOOR_CLEAR_M)
+        inside = cand & prism
         for prop in taken:
             if prop.mask is None or prop.extras.get("absorbed") or not boards:
                 continue
@@ -308,3 +320,104 @@ def structure_proposals(P: np.ndarray, *, valid: np.ndarray, plane_px: np.ndarra
         if box is not None:
             out.append(Proposal(box_xyxy=box, score=1.0, mask=inside, extras={"structure": 1.0}))
     return out
+
+
+def low_structure_proposals(P: np.ndarray, *, up: np.ndarray, valid: np.ndarray, edges: np.ndarray,
+                            taken: Sequence[Proposal], floor_z: float, min_seed_px: int) -> list[Proposal]:
+    """Class-agnostic proposals of low structures standing on the floor (a tray, a container's floor; issue 14).
+
+    Their floor is a platform a step above the floor (LOW_STEP_M < z - ``floor_z`` < FLOOR_CLEAR_M, up-facing,
+    ``up``), which the object path removes as floor and ``structure_proposals`` never seeds (z < FLOOR_CLEAR_M).
+    Seeds: 4-connected components of such pixels outside ``taken`` and depth ``edges`` with >= ``min_seed_px``
+    pixels; seeds with overlapping xy footprints are one structure; its mask is every pixel not in ``taken`` in
+    the prism over the footprint (+ STRUCT_MARGIN_M) from the step up to the platform (+ STRUCT_MARGIN_M), so the
+    rim is part of it; object proposals >= 80% inside that prism (pieces of the rim) are merged into it and
+    marked ``extras["absorbed"] = 1``.
+    """
+    z = P[..., 2]
+    cand = valid & (z > floor_z + LOW_STEP_M)
+    for prop in taken:
+        if prop.mask is not None and not prop.extras.get("absorbed"):
+            cand &= ~prop.mask
+    low = cand & up & (z < floor_z + FLOOR_CLEAR_M) & ~edges
+    n_comp, comp, stats, _ = cv2.connectedComponentsWithStats(low.astype(np.uint8), connectivity=4)
+    # The platform's visible part can be much smaller than the structure: seen at a grazing angle, the front rim
+    # hides the platform's front (8 cm of a 30 cm tray at 2.2 m). The footprint is therefore that of the pixels
+    # from the step up to the platform's top that are joined to the platform in the image (rim faces, whatever
+    # proposal holds them), not cut at depth edges.
+    band = valid & (z > floor_z + LOW_STEP_M) & ~edges
+    boxes: list[tuple[np.ndarray, np.ndarray, float]] = []
+    for c in range(1, n_comp):
+        if stats[c, cv2.CC_STAT_AREA] < min_seed_px:
+            continue
+        seed = comp == c
+        top = float(np.percentile(z[seed], 98)) + STRUCT_MARGIN_M + PLANE_TOL_M
+        _, comp_b = cv2.connectedComponents((band & (z <= top)).astype(np.uint8), connectivity=4)
+        joined = np.isin(comp_b, np.unique(comp_b[seed]))
+        pts = P[joined]
+        lo, hi = np.percentile(pts[:, :2], [0.5, 99.5], axis=0)
+        boxes.append((lo - LOW_MARGIN_M, hi + LOW_MARGIN_M, top))
+    out: list[Proposal] = []
+    for members in overlapping_groups([(b[0], b[1]) for b in boxes]):
+        lo = np.min([boxes[i][0] for i in members], axis=0)
+        hi = np.max([boxes[i][1] for i in members], axis=0)
+        top = max(boxes[i][2] for i in members)
+        prism = ((P[..., 0] >= lo[0]) & (P[..., 0] <= hi[0]) & (P[..., 1] >= lo[1]) & (P[..., 1] <= hi[1])
+                 & (z <= top) & (z > floor_z + LOW_STEP_M))
+        inside = cand & prism
+        for prop in taken:
+            if prop.mask is None or prop.extras.get("absorbed") or prop.extras.get("structure"):
+                continue
+            share = float(prism[prop.mask].mean())
+            if share >= 0.8:
+                inside |= prop.mask
+                prop.extras["absorbed"] = 1.0
+            elif share > 0:
+                # a thing standing in it, joined to the rim in the image (no depth jump between them): the part
+                # in the prism is rim, the rest stays the thing's
+                rest = prop.mask & ~prism
+                if int(rest.sum()) >= min_seed_px:
+                    inside |= prop.mask & prism
+                    prop.mask = rest
+                    prop.box_xyxy = mask_bbox(rest) or prop.box_xyxy
+        box = mask_bbox(inside)
+        if box is not None:
+            out.append(Proposal(box_xyxy=box, score=1.0, mask=inside, extras={"structure": 1.0}))
+    return out
+
+
+TOP_BOARD_PX = 30  # horizontal pixels in a 2 cm window that make a top board (issue 14, chosen on train)
+
+
+def top_board_height(heights: np.ndarray, *, above: float, bin_m: float = 0.01) -> float | None:
+    """Mean height of the highest 2-bin window (``bin_m`` bins) above ``above`` holding >= TOP_BOARD_PX of
+    ``heights`` (a structure's horizontal pixels), or None."""
+    h = heights[heights > above]
+    if h.size < TOP_BOARD_PX:
+        return None
+    idx = np.floor((h - above) / bin_m).astype(np.int64)
+    counts = np.bincount(idx)
+    pair = counts.copy()
+    pair[:-1] += counts[1:]
+    ok = np.flatnonzero(pair >= TOP_BOARD_PX)
+    if ok.size == 0:
+        return None
+    b = int(ok[-1])
+    return float(h[(idx == b) | (idx == b + 1)].mean())
+
+
+def overlapping_groups(boxes: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[list[int]]:
+    """Indices of axis-aligned (lo, hi) boxes grouped by transitive overlap (union-find), groups in first-index
+    order."""
+    group = list(range(len(boxes)))
+
+    def root(i: int) -> int:
+        while group[i] != i:
+            i = group[i]
+        return i
+
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            if np.all(boxes[i][0] <= boxes[j][1]) and np.all(boxes[j][0] <= boxes[i][1]):
+                group[root(j)] = root(i)
+    return [[i for i in range(len(boxes)) if root(i) == r] for r in sorted({root(i) for i in range(len(boxes))})]
