@@ -119,13 +119,15 @@ BEYOND_SHARE = 0.01
 
 
 def vertical_plane_fragment(P: np.ndarray, N: np.ndarray, valid: np.ndarray, piece: np.ndarray, *,
-                            cam_xyz: np.ndarray, max_extent_m: float, stride: int = 2) -> bool:
+                            cam_xyz: np.ndarray, max_extent_m: float, stride: int = 2, refine: bool = False) -> bool:
     """True if the pixels ``piece`` lie on a vertical plane (median normal n with |n_z| < VERT_NORMAL_Z, >=
     PLANAR_SHARE of its normals parallel to n) that the frame shows extending beyond ``max_extent_m``: the 2-98
     percentile spread of all valid pixels with |n . x - d| < PLANE_TOL_M and a parallel normal, horizontally along
     the plane or vertically (every ``stride``-th pixel in each direction: an extent needs no full resolution),
     and that bounds the room: at most BEYOND_SHARE of the valid pixels lie more than BEYOND_M behind it, seen from
-    the camera centre ``cam_xyz`` (world frame).
+    the camera centre ``cam_xyz`` (world frame). With ``refine``, planar means >= PLANAR_SHARE of its points
+    within PLANE_TOL_M of that plane, and the plane is refitted to all its pixels before the extent and
+    room-boundary tests.
     Class-agnostic: it asks only whether the piece belongs to a large flat wall."""
     Np = N[piece]
     n = np.median(Np[:: max(1, len(Np) // 2000)], axis=0)
@@ -135,14 +137,34 @@ def vertical_plane_fragment(P: np.ndarray, N: np.ndarray, valid: np.ndarray, pie
     n = n / norm
     if abs(n[2]) >= VERT_NORMAL_Z:
         return False
-    if (np.abs(Np @ n) > COPLANAR_COS).mean() < PLANAR_SHARE:
-        return False
     d = float(np.median(P[piece] @ n))
+    if refine:
+        # Planar by distance, not by normals: a wall piece at the floor or by a corner has mixed normals along
+        # that edge (central differences across it) though its points lie on the wall (issue 14: 29 of the 68
+        # room-background predictions on train failed the normal test).
+        if (np.abs(P[piece] @ n - d) < PLANE_TOL_M).mean() < PLANAR_SHARE:
+            return False
+    elif (np.abs(Np @ n) > COPLANAR_COS).mean() < PLANAR_SHARE:
+        return False
     Ps, Ns = P[::stride, ::stride], N[::stride, ::stride]
     on_plane = valid[::stride, ::stride] & (np.abs(Ps @ n - d) < PLANE_TOL_M) & (np.abs(Ns @ n) > COPLANAR_COS)
     pts = Ps[on_plane]
     if len(pts) < 2:
         return False
+    if refine and len(pts) >= 3:
+        # The plane refitted to all its pixels in the frame (least squares): a small piece's median normal is a
+        # few degrees off, and over a 3 m wall that tilt puts the room's far side "behind" the plane.
+        sub = pts[:: max(1, len(pts) // 4000)].astype(np.float64)
+        c = sub.mean(axis=0)
+        n2 = np.linalg.svd(sub - c, full_matrices=False)[2][-1]
+        if abs(float(n2 @ n)) > COPLANAR_COS and abs(n2[2]) < VERT_NORMAL_Z:
+            n = (n2 * np.sign(float(n2 @ n))).astype(np.float32)
+            d = float(c @ n)
+            on_plane = (valid[::stride, ::stride] & (np.abs(Ps @ n - d) < PLANE_TOL_M)
+                        & (np.abs(Ns @ n) > COPLANAR_COS))
+            pts = Ps[on_plane]
+            if len(pts) < 2:
+                return False
     # room boundary: nothing is seen beyond a wall (a box face or a panel has the room behind it)
     cam_side = np.sign(float(cam_xyz @ n) - d)
     beyond = valid[::stride, ::stride] & (cam_side * (Ps @ n - d) < -BEYOND_M)
@@ -159,10 +181,14 @@ class DepthProposer:
     def __init__(self, *, min_mask_pixels: int, max_instance_extent_m: float, max_depth_m: float,
                  ssd: SSDDetector | None = None, propose_structures: bool = True,
                  drop_wall_fragments: bool = True, propose_low_structures: bool = True,
-                 find_top_boards: bool = True) -> None:
+                 find_top_boards: bool = True, merge_panels: bool = True, refine_walls: bool = True,
+                 join_links: bool = True) -> None:
         self.propose_structures = propose_structures
         self.propose_low_structures = propose_low_structures
         self.find_top_boards = find_top_boards
+        self.merge_panels = merge_panels
+        self.refine_walls = refine_walls
+        self.join_links = join_links
         self.drop_wall_fragments = drop_wall_fragments
         self.min_mask_pixels = min_mask_pixels
         self.max_extent_m = max_instance_extent_m
@@ -204,9 +230,11 @@ class DepthProposer:
             mask = np.zeros_like(valid)
             mask[y: y + h, x: x + w] = sub
             if self.drop_wall_fragments and vertical_plane_fragment(
-                    P, N, valid, mask, cam_xyz=cam_xyz, max_extent_m=self.max_extent_m):
+                    P, N, valid, mask, cam_xyz=cam_xyz, max_extent_m=self.max_extent_m, refine=self.refine_walls):
                 continue
             out.append(Proposal(box_xyxy=(x, y, x + w, y + h), score=1.0, mask=mask))
+        if self.join_links:
+            out = join_thin_links(P, valid & ~support, out)
         if self.ssd is not None:
             out.extend(self._ssd_proposals(frame, depth, free, out))
         if self.propose_structures and planes:
@@ -215,7 +243,8 @@ class DepthProposer:
                 plane_px |= up & (np.abs(heights - hz) < PLANE_TOL_M)
             structures = structure_proposals(P, valid=valid, plane_px=plane_px, edges=edges, taken=out,
                                              planes=planes, min_seed_px=max(self.min_mask_pixels, plane_min // 2),
-                                             horizontal=up if self.find_top_boards else None)
+                                             horizontal=up if self.find_top_boards else None,
+                                             normals=N if self.merge_panels else None)
             if self.propose_low_structures:
                 structures += low_structure_proposals(P, up=up, valid=valid, edges=edges, taken=out + structures,
                                                       floor_z=min(planes), min_seed_px=self.min_mask_pixels)
@@ -253,7 +282,7 @@ class DepthProposer:
 
 def structure_proposals(P: np.ndarray, *, valid: np.ndarray, plane_px: np.ndarray, edges: np.ndarray,
                         taken: Sequence[Proposal], planes: Sequence[float], min_seed_px: int,
-                        horizontal: np.ndarray | None = None) -> list[Proposal]:
+                        horizontal: np.ndarray | None = None, normals: np.ndarray | None = None) -> list[Proposal]:
     """Class-agnostic proposals of supporting structures (furniture), step 6 of the module docstring.
 
     ``P`` is the (H, W, 3) world point map, ``plane_px`` the up-facing pixels on the support planes at heights
@@ -262,7 +291,9 @@ def structure_proposals(P: np.ndarray, *, valid: np.ndarray, plane_px: np.ndarra
     a piece of the structure (>= 80% inside its prism, and reaching below its lowest board or spanning the gap
     between two of its boards: side panels; objects stand on boards) is merged into it and marked
     ``extras["absorbed"] = 1``. ``horizontal`` (pixels with |n_z| > UP_NORMAL_Z), when given: the structure's
-    top board may be one too small to be a support plane (``top_board_height``).
+    top board may be one too small to be a support plane (``top_board_height``). ``normals`` (H, W, 3), when
+    given: a piece inside the prism that is a panel coplanar with the structure's own pixels is merged too
+    (``coplanar_panel``: the back panel of a compartment, seen only partly below its top board).
     """
     z = P[..., 2]
     cand = valid & (z > FLOOR_CLEAR_M)
@@ -313,7 +344,7 @@ def structure_proposals(P: np.ndarray, *, valid: np.ndarray, plane_px: np.ndarra
             below = z_lo < boards[0] - 2 * PLANE_TOL_M
             spans = any(z_lo < a + 2 * PLANE_TOL_M and z_hi > b - 2 * PLANE_TOL_M
                         for a, b in itertools.pairwise(boards))
-            if below or spans:
+            if below or spans or (normals is not None and coplanar_panel(P, normals, prop.mask, inside)):
                 inside |= prop.mask
                 prop.extras["absorbed"] = 1.0
         box = mask_bbox(inside)
@@ -384,6 +415,98 @@ def low_structure_proposals(P: np.ndarray, *, up: np.ndarray, valid: np.ndarray,
         if box is not None:
             out.append(Proposal(box_xyxy=box, score=1.0, mask=inside, extras={"structure": 1.0}))
     return out
+
+
+PANEL_SHARE = 2.0  # coplanar structure pixels, as a share of a piece's, that make the piece one of its panels
+
+
+def coplanar_panel(P: np.ndarray, N: np.ndarray, piece: np.ndarray, structure: np.ndarray) -> bool:
+    """True if ``piece`` is a planar vertical surface (median normal n with |n_z| < VERT_NORMAL_Z, >=
+    PLANAR_SHARE of its normals parallel to n) and the ``structure`` mask holds >= PANEL_SHARE x its pixel count
+    (and >= 50) pixels on the same plane (|n . x - d| < PLANE_TOL_M, parallel normal): a piece of a panel whose
+    other visible part is already the structure's. Class-agnostic; a thing standing on a board is not coplanar
+    with a panel of the structure (unless flush with one)."""
+    Np = N[piece]
+    n = np.median(Np[:: max(1, len(Np) // 2000)], axis=0)
+    norm = float(np.linalg.norm(n))
+    if norm < 1e-6:
+        return False
+    n = n / norm
+    if abs(n[2]) >= VERT_NORMAL_Z or (np.abs(Np @ n) > COPLANAR_COS).mean() < PLANAR_SHARE:
+        return False
+    d = float(np.median(P[piece] @ n))
+    ys, xs = np.nonzero(structure)
+    if ys.size == 0:
+        return False
+    Ps, Ns = P[ys, xs], N[ys, xs]
+    same = int(((np.abs(Ps @ n - d) < PLANE_TOL_M) & (np.abs(Ns @ n) > COPLANAR_COS)).sum())
+    return same >= max(50, PANEL_SHARE * int(piece.sum()))
+
+
+LINK_MIN_GAP_M = 0.02  # pieces closer than this in height are not "linked by a thin part" (they would touch)
+LINK_MAX_GAP_M = 0.4
+LINK_MARGIN_M = 0.01
+LINK_COVER = 0.6  # share of the gap's 1 cm height bins that must hold link pixels
+
+
+def join_thin_links(P: np.ndarray, free: np.ndarray, props: list[Proposal]) -> list[Proposal]:
+    """Merge an object proposal into the one above it when a thin part joins them (a lamp's stem between its
+    base and its shade; issue 14: 81 of the 97 unmatched object fragments on train were lamp pieces). The thin part
+    is cut away as depth edges, so the pieces are separate components. Class-agnostic test for pieces A (upper)
+    and B (lower) whose xy boxes (2-98 percentile of their visible points) overlap, with A's bottom
+    LINK_MIN_GAP_M to LINK_MAX_GAP_M above B's top: inside the image box of both, the ``free`` pixels (valid, not
+    support planes) in neither proposal whose points lie over the overlap (+ LINK_MARGIN_M) and in the gap's
+    heights fill >= LINK_COVER of its 1 cm height bins. Two things on two boards are not joined: the gap between
+    them is mostly air. (Over the union of both boxes, or with a 3 cm margin, other things and panels fill the gap:
+    909-960 instead of 1,041 objects found on train.) Returns the proposals with the pieces merged (the link
+    pixels join the mask)."""
+    objs = [p for p in props if p.mask is not None]
+    if len(objs) < 2:
+        return props
+    z = P[..., 2]
+    stats = []
+    taken = np.zeros(free.shape, dtype=bool)
+    for p in objs:
+        assert p.mask is not None
+        taken |= p.mask
+        pts = P[p.mask]
+        lo, hi = np.percentile(pts, [2, 98], axis=0)
+        stats.append((lo, hi))
+    merged_into = list(range(len(objs)))
+    for a in range(len(objs)):
+        for b in range(len(objs)):
+            if a == b or merged_into[b] != b or merged_into[a] != a:
+                continue
+            (alo, ahi), (blo, bhi) = stats[a], stats[b]
+            gap = float(alo[2] - bhi[2])
+            if not LINK_MIN_GAP_M < gap < LINK_MAX_GAP_M:
+                continue
+            xy_lo = np.maximum(alo[:2], blo[:2]) - LINK_MARGIN_M
+            xy_hi = np.minimum(ahi[:2], bhi[:2]) + LINK_MARGIN_M
+            if np.any(xy_lo > xy_hi):
+                continue
+            x0 = min(objs[a].box_xyxy[0], objs[b].box_xyxy[0])
+            y0 = min(objs[a].box_xyxy[1], objs[b].box_xyxy[1])
+            x1 = max(objs[a].box_xyxy[2], objs[b].box_xyxy[2])
+            y1 = max(objs[a].box_xyxy[3], objs[b].box_xyxy[3])
+            Pw, zw = P[y0:y1, x0:x1], z[y0:y1, x0:x1]
+            link = (free[y0:y1, x0:x1] & ~taken[y0:y1, x0:x1] & (zw > bhi[2]) & (zw < alo[2])
+                    & (Pw[..., 0] >= xy_lo[0]) & (Pw[..., 0] <= xy_hi[0])
+                    & (Pw[..., 1] >= xy_lo[1]) & (Pw[..., 1] <= xy_hi[1]))
+            n_bins = max(1, int(np.ceil(gap / 0.01)))
+            bins = np.unique(np.floor((zw[link] - bhi[2]) / 0.01).astype(np.int64))
+            if bins.size < LINK_COVER * n_bins:
+                continue
+            pa, pb = objs[a], objs[b]
+            assert pa.mask is not None and pb.mask is not None
+            pa.mask = pa.mask | pb.mask
+            pa.mask[y0:y1, x0:x1] |= link
+            pa.box_xyxy = mask_bbox(pa.mask) or pa.box_xyxy
+            merged_into[b] = a
+            pts = P[pa.mask]
+            stats[a] = tuple(np.percentile(pts, [2, 98], axis=0))  # type: ignore[assignment]
+    gone = {id(objs[i]) for i in range(len(objs)) if merged_into[i] != i}
+    return [p for p in props if id(p) not in gone]
 
 
 TOP_BOARD_PX = 30  # horizontal pixels in a 2 cm window that make a top board (issue 14, chosen on train)
