@@ -200,9 +200,38 @@ def render_alone_counts(frames_dirs: str, out: str) -> None:
     Path(out).write_text(json.dumps(res) + "\n")
 
 
+def arc_frames(scenes: str, views: int):  # type: ignore[no-untyped-def]
+    """Yield (meta, frames, alone) of the live benchmark's views (``bench/perception.py``'s arcs in front of the
+    shelf, ``viewpoints``), rendered now, with every shown instance's pixels rendered alone per view."""
+    from perception import frame_of, viewpoints
+
+    from services.sim.scenario import load_scenario
+    from services.sim.world import World
+
+    for scene in scenes.split(","):
+        scen = load_scenario(scene)
+        world = World.from_scenario(scen)
+        try:
+            gt = world.ground_truth()
+            meta = {"scene": scene, "vocabulary": list(scen.vocabulary),
+                    "objects": {str(o.object_id): [o.label, o.kind] for o in gt.objects}}
+            frames, alone = [], []
+            for vi, pose in enumerate(viewpoints(world, views)):
+                T = world.camera_pose_for(pose)
+                r = world.render(T)
+                frames.append(frame_of(r, vi))
+                alone.append({oid: int((world.render_alone(oid, T).segmentation == oid).sum())
+                              for oid in np.unique(r.segmentation).tolist() if oid >= 0})
+        finally:
+            world.close()
+        yield meta, frames, alone
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--frames", required=True, help="cached frame folders (comma-separated)")
+    ap.add_argument("--frames", default=None, help="cached frame folders (comma-separated)")
+    ap.add_argument("--arcs", default=None, help="instead: render the live benchmark's views of these scenes")
+    ap.add_argument("--views", type=int, default=20, help="--arcs: views per scene")
     ap.add_argument("--set", action="append", default=[], help="PerceptionConfig override key=value (repeatable)")
     ap.add_argument("--trays", action="store_true", help="also where the tray/container pixels went")
     ap.add_argument("--alone", default=None, help="JSON side file of pixels rendered alone (made if missing)")
@@ -215,14 +244,20 @@ def main() -> None:
     from services.perception.core import Perceiver
     from services.perception.embedded import DepthProposer
 
-    if args.alone and not Path(args.alone).exists():
+    if args.frames is None and args.arcs is None:
+        ap.error("--frames or --arcs is required")
+    if args.frames and args.alone and not Path(args.alone).exists():
         render_alone_counts(args.frames, args.alone)
     alone = load_alone(args.alone)
+    if args.arcs:
+        source = [(m, f, a) for m, f, a in arc_frames(args.arcs, args.views)]
+    else:
+        source = [(m, f, alone.get(m["scene"])) for m, f in cached_scenes(args.frames)]
     overrides = parse_overrides(args.set)
     c: dict = defaultdict(int)
     d: dict = defaultdict(int)
     ms: list[float] = []
-    for meta, frames in cached_scenes(args.frames):
+    for meta, frames, views in source:
         cfg = PerceptionConfig(backend="embedded", vocabulary=meta["vocabulary"], **overrides)
         det = DepthProposer(min_mask_pixels=cfg.min_mask_pixels, max_instance_extent_m=cfg.max_instance_extent_m,
                             max_depth_m=cfg.max_depth_m, propose_structures=cfg.propose_structures,
@@ -230,7 +265,6 @@ def main() -> None:
         p = Perceiver(backend="embedded", labels=cfg.vocabulary, detector=det, segmenter=det,
                       embedder=StubEmbedder(), params=pipeline_params(cfg))
         objs = {int(k): v for k, v in meta["objects"].items()}
-        views = alone.get(meta["scene"])
         for frame in frames:
             seg = frame.segmentation
             assert seg is not None
@@ -243,7 +277,8 @@ def main() -> None:
             if args.trays:
                 tray_diagnosis(frame, seg, objs, masks, mt, d)
     s = summary(c)
-    s.update(frames=args.frames, set=overrides, n_frames=len(ms), median_ms_detector=round(float(np.median(ms)), 1))
+    s.update(frames=args.frames or f"arcs:{args.arcs}x{args.views}", set=overrides, n_frames=len(ms),
+             median_ms_detector=round(float(np.median(ms)), 1))
     if args.trays:
         s["trays"] = dict(d)
     print_summary(s)

@@ -19,6 +19,15 @@ Steps (class-agnostic, finds objects no closed-set detector knows):
      footprints overlap are one structure; its mask is every such pixel inside the vertical prism over the
      footprint (+ STRUCT_MARGIN_M) from the floor up to its highest plane (+ STRUCT_MARGIN_M), so the wall behind
      or above it is not part of it. No extent limit, labelled by the same embedder as any instance.
+Issue 14 (segmentation gaps; every threshold chosen on the train suite's cached frames, ``bench/segmentation.py``):
+  - a structure's top board too small to be a support plane (edge-on, or its underside) still sets its prism's
+    top (``top_board_height``), and a vertical panel piece coplanar with the structure's own pixels joins it
+    (``coplanar_panel``): the compartment above the highest support plane was proposed as object pieces;
+  - low structures (``low_structure_proposals``): a platform a step above the floor (a tray's floor, 1 cm up,
+    was removed as floor) seeds a structure whose prism holds its rim;
+  - wall pieces at the floor or at corners have mixed normals there: with ``refine_walls`` planarity is point
+    distance and the plane is refitted to all its pixels before the wall tests;
+  - pieces joined by a thin part that the depth edges cut away (a lamp's stem) are merged (``join_thin_links``).
 """
 
 from __future__ import annotations
