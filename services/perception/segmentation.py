@@ -466,8 +466,8 @@ def join_thin_links(P: np.ndarray, free: np.ndarray, props: list[Proposal]) -> l
     LINK_MIN_GAP_M to LINK_MAX_GAP_M above B's top: inside the image box of both, the ``free`` pixels (valid, not
     support planes) in neither proposal whose points lie over the overlap (+ LINK_MARGIN_M) and in the gap's
     heights fill >= LINK_COVER of its 1 cm height bins. Two things on two boards are not joined: the gap between
-    them is mostly air. (Over the union of both boxes, or with a 3 cm margin, other things and panels fill the gap:
-    909-960 instead of 1,041 objects found on train.) Returns the proposals with the pieces merged (the link
+    them is mostly air. (Over the union of both boxes + 3 cm, other things and panels fill the gap: 909-960
+    instead of 1,041 objects found on train.) Returns the proposals with the pieces merged (the link
     pixels join the mask)."""
     objs = [p for p in props if p.mask is not None]
     if len(objs) < 2:
