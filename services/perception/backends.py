@@ -15,13 +15,14 @@ DEFAULT_FUSION_WEIGHT = {"embedded": 0.75, "openvocab": 0.5, "simulated": 0.5}
 
 #: Calibrated temperature tau of q(c) = softmax(tau cos(f_vis, e_c) + b_c) per backend: temperature scaling (Guo et
 #: al. 2017, minimum NLL of the true label) on matched instances of rendered frames of the TRAIN suite.
-#: embedded: 9.36, fitted jointly with its prior adjustment b(tau) on the cross-fitted f of the learned projection
+#: embedded: 9.70, fitted jointly with its prior adjustment b(tau) on the cross-fitted f of the learned projection
 #: (issue 14: no hubness coordinate, SSD expert, mean-filled crops, target prior = train label share ** 0.5,
-#: projection lam 3 / blend 0.75) by `bench/perception.py --fit-embedded <train frames>` on 20 train scenes x 10
-#: random views, 1,273 matched instances (output: docs/data/fit_embedded_train.txt; 8.87 before the projection).
+#: projection lam 3 / blend 0.75, the segmentation of issue 14's gaps) by `bench/perception.py --fit-embedded
+#: <train frames>` on 20 train scenes x 10 random views, 1,340 matched instances (output:
+#: docs/data/fit_embedded_train.txt; 9.36 with the former segmentation, 8.87 before the projection).
 #: simulated: 26.67 on 2,300 instances of the first 10 train scenes x 20 views (`bench/perception.py
 #: --calibrate`, docs/data/calibrate_train.txt). openvocab uses the CLIP model's own logit scale instead.
-DEFAULT_TAU = {"embedded": 9.36, "simulated": 26.67}
+DEFAULT_TAU = {"embedded": 9.70, "simulated": 26.67}
 
 
 def resolve_tau(cfg: PerceptionConfig, *, model_logit_scale: float | None = None) -> float:
