@@ -127,6 +127,13 @@ BEYOND_M = 0.05
 BEYOND_SHARE = 0.01
 
 
+def median_normal(normals: np.ndarray) -> np.ndarray | None:
+    """Unit median of (a subsample of at most ~2000 of) the normals of a piece; None when it is degenerate."""
+    n = np.median(normals[:: max(1, len(normals) // 2000)], axis=0)
+    norm = float(np.linalg.norm(n))
+    return None if norm < 1e-6 else n / norm
+
+
 def vertical_plane_fragment(P: np.ndarray, N: np.ndarray, valid: np.ndarray, piece: np.ndarray, *,
                             cam_xyz: np.ndarray, max_extent_m: float, stride: int = 2, refine: bool = False) -> bool:
     """True if the pixels ``piece`` lie on a vertical plane (median normal n with |n_z| < VERT_NORMAL_Z, >=
@@ -139,11 +146,9 @@ def vertical_plane_fragment(P: np.ndarray, N: np.ndarray, valid: np.ndarray, pie
     room-boundary tests.
     Class-agnostic: it asks only whether the piece belongs to a large flat wall."""
     Np = N[piece]
-    n = np.median(Np[:: max(1, len(Np) // 2000)], axis=0)
-    norm = float(np.linalg.norm(n))
-    if norm < 1e-6:
+    n = median_normal(Np)
+    if n is None:
         return False
-    n = n / norm
     if abs(n[2]) >= VERT_NORMAL_Z:
         return False
     d = float(np.median(P[piece] @ n))
@@ -436,11 +441,9 @@ def coplanar_panel(P: np.ndarray, N: np.ndarray, piece: np.ndarray, structure: n
     other visible part is already the structure's. Class-agnostic; a thing standing on a board is not coplanar
     with a panel of the structure (unless flush with one)."""
     Np = N[piece]
-    n = np.median(Np[:: max(1, len(Np) // 2000)], axis=0)
-    norm = float(np.linalg.norm(n))
-    if norm < 1e-6:
+    n = median_normal(Np)
+    if n is None:
         return False
-    n = n / norm
     if abs(n[2]) >= VERT_NORMAL_Z or (np.abs(Np @ n) > COPLANAR_COS).mean() < PLANAR_SHARE:
         return False
     d = float(np.median(P[piece] @ n))
