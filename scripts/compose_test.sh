@@ -48,7 +48,7 @@ fi
 PROJECT=${SCOUT_COMPOSE_TEST_PROJECT:-scout-compose-test}
 OUT=$ROOT/out/compose-test
 CAP=${SCOUT_COMPOSE_TEST_CAP:-12}            # observations per mission in the plain and secured phases
-KILL_CAP=${SCOUT_COMPOSE_TEST_KILL_CAP:-60}  # room for four kills: the mission goes on while one restarts
+KILL_CAP=${SCOUT_COMPOSE_TEST_KILL_CAP:-90}  # room for four kills: the mission goes on while one restarts (~14 steps each)
 MISSION_TIMEOUT=${SCOUT_COMPOSE_TEST_TIMEOUT:-900}
 SCENARIO=${SCOUT_COMPOSE_TEST_SCENARIO:-challenging}
 STATE=${CONTAINER_ENGINE_STATE:-$HOME/.cache/container-engine}
@@ -203,6 +203,10 @@ unset SCOUT_CERTS
 # --- restarts ----------------------------------------------------------------------------------------------------
 phase restart compose.yaml
 export SCOUT_MAX_OBSERVATIONS=$KILL_CAP
+# The lawnmower runs its whole sweep (it never stops on convergence), so the mission is still running at the fourth
+# kill; SCOUT with issue 14's perception can converge after about 20 views, before the graph and planner are killed.
+# The planner's resume is the same code for both methods (the lawnmower resumes at its persisted sweep index).
+export SCOUT_METHOD=lawnmower
 mission_step() {  # the last step the mission printed
   docker logs "$(cid mission)" 2>&1 | grep -oE '^step +[0-9]+/' | tail -1 | grep -oE '[0-9]+' || echo 0
 }
