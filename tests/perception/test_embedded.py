@@ -236,6 +236,7 @@ def test_stored_tables_match_the_default_recipe(encoder) -> None:  # type: ignor
     assert table is not None and table.shape == (1000, encoder.dim)
     assert np.allclose(table[[0, 409, 999]], encoder.encode([lines[0], lines[409], lines[999]]), atol=2e-3)
     assert e.prior_f is not None and len(e.prior_f) > 500
+    assert e.projection is not None and "-proj" in e.recipe  # the default recipe ships its learned projection
     b = p.vocabulary().label_log_prior
     assert b is not None and b.shape == (len(p.labels),) and np.abs(b).max() > 0.1
 
