@@ -26,6 +26,9 @@ from common.messages import (
     RobotDescription,
     SceneGraph,
 )
+from services.planner.config import PlannerConfig
+from services.planner.grid import CoverageModel, PlanningGrid
+from services.planner.ugt import UGTPlanner
 from services.planner.visibility import VisibilityModel
 
 
@@ -49,6 +52,18 @@ def robot_description(*, width: int = 640, height: int = 480, fov_y_deg: float =
     intr = PinholeIntrinsics.from_fov(width=width, height=height, fov_y_rad=math.radians(fov_y_deg))
     return RobotDescription(intrinsics=intr, camera_height_m=0.8, camera_pitch_rad=0.2, footprint_radius_m=0.25,
                             max_range_m=max_range_m, start_pose=BasePose(x_m=x_m, y_m=y_m, yaw_rad=yaw_rad))
+
+
+def room_planner(cfg: PlannerConfig, *, robot_xy: tuple[float, float] = (2.5, 1.0),
+                 shelf: tuple[float, float, float, float] | None = None) -> UGTPlanner:
+    """A UGT planner over ``room_map(shelf=shelf)`` for a robot at ``robot_xy``, its coverage targets set."""
+    occ = room_map(shelf=shelf)
+    robot = robot_description(x_m=robot_xy[0], y_m=robot_xy[1])
+    grid = PlanningGrid(occ, resolution_m=cfg.planning_resolution_m, footprint_radius_m=robot.footprint_radius_m)
+    cov = CoverageModel(grid, max_range_m=robot.max_range_m, fov_x_rad=robot.intrinsics.fov_x_rad)
+    planner = UGTPlanner(cfg, grid, cov, robot)
+    cov.set_targets(planner.lattice_xy)
+    return planner
 
 
 def node(node_id: int, center: tuple[float, float, float], half: float | tuple[float, float, float], entropy: float,

@@ -10,7 +10,6 @@ import pytest
 
 from services.planner import synthetic as S
 from services.planner.config import PlannerConfig
-from services.planner.grid import CoverageModel, PlanningGrid
 from services.planner.mission import Mission
 from services.planner.team import TeamBoard, View, claim_bearings, claimed_coverage, decide_with_claims
 from services.planner.ugt import KIND_GEO, Candidates, PlannerMemory, UGTPlanner, nodes_from_graph
@@ -23,13 +22,7 @@ B = View(3.2, 1.8, math.atan2(0.7, -0.7))
 
 
 def make_planner(cfg: PlannerConfig) -> UGTPlanner:
-    occ = S.room_map(shelf=None)
-    robot = S.robot_description(x_m=ROBOT_XY[0], y_m=ROBOT_XY[1])
-    grid = PlanningGrid(occ, resolution_m=cfg.planning_resolution_m, footprint_radius_m=robot.footprint_radius_m)
-    cov = CoverageModel(grid, max_range_m=robot.max_range_m, fov_x_rad=robot.intrinsics.fov_x_rad)
-    planner = UGTPlanner(cfg, grid, cov, robot)
-    cov.set_targets(planner.lattice_xy)
-    return planner
+    return S.room_planner(cfg, robot_xy=ROBOT_XY)
 
 
 def two_candidates() -> Candidates:

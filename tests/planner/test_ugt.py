@@ -24,13 +24,7 @@ from services.planner.ugt import (
 
 
 def make_planner(cfg: PlannerConfig, *, shelf: bool = False) -> UGTPlanner:
-    occ = S.room_map(shelf=(1.85, 3.45, 3.15, 3.85) if shelf else None)
-    robot = S.robot_description(x_m=2.5, y_m=1.0)
-    grid = PlanningGrid(occ, resolution_m=cfg.planning_resolution_m, footprint_radius_m=robot.footprint_radius_m)
-    cov = CoverageModel(grid, max_range_m=robot.max_range_m, fov_x_rad=robot.intrinsics.fov_x_rad)
-    planner = UGTPlanner(cfg, grid, cov, robot)
-    cov.set_targets(planner.lattice_xy)
-    return planner
+    return S.room_planner(cfg, robot_xy=(2.5, 1.0), shelf=(1.85, 3.45, 3.15, 3.85) if shelf else None)
 
 
 def test_ring_viewpoints_face_the_node_and_scale_with_the_box() -> None:
