@@ -48,6 +48,7 @@ from common.messages import Frame
 
 from .core import Proposal, crop_pair, square_pad
 from .projection import TextProjection, projection_inputs
+from .recipe_store import read_entries, write_entries
 
 # the segmentation lived here; its names stay importable from this module
 from .segmentation import (  # noqa: F401
@@ -101,15 +102,7 @@ def cached_text_embeddings(key: str, path: Path = NAMES_CACHE_PATH) -> np.ndarra
 def load_label_priors(path: Path = LABEL_PRIOR_PATH) -> dict[str, tuple[np.ndarray, str]]:
     """recipe -> (f (N, D) float32 of the stored training proposals, the command that made them); one entry per
     embedder recipe that ``bench/perception.py --fit-embedded`` was run for (arrays f_i, recipe_i, command_i)."""
-    out: dict[str, tuple[np.ndarray, str]] = {}
-    if not path.exists():
-        return out
-    with np.load(path, allow_pickle=False) as z:
-        for k in z.files:
-            if k.startswith("recipe_"):
-                i = k.removeprefix("recipe_")
-                out[str(z[k])] = (z[f"f_{i}"].astype(np.float32), str(z[f"command_{i}"]))
-    return out
+    return {r: (e["f"].astype(np.float32), str(e["command"])) for r, e in read_entries(path, "recipe").items()}
 
 
 def load_label_prior(recipe: str, path: Path = LABEL_PRIOR_PATH) -> tuple[np.ndarray, str] | None:
@@ -147,15 +140,10 @@ def save_label_prior(f: np.ndarray, recipe: str, command: str, path: Path = LABE
     label counts unless new ones are given)."""
     import json
 
-    entries = load_label_priors(path)
+    entries = read_entries(path, "recipe")
     counts = label_counts if label_counts is not None else load_label_counts(path)
-    entries[recipe] = (f, command)
-    arrays: dict[str, np.ndarray] = {"label_counts": np.array(json.dumps(counts, sort_keys=True))}
-    for i, (r, (fi, cmd)) in enumerate(sorted(entries.items())):
-        arrays[f"f_{i}"] = fi.astype(np.float16)
-        arrays[f"recipe_{i}"] = np.array(r)
-        arrays[f"command_{i}"] = np.array(cmd)
-    np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
+    entries[recipe] = {"f": f.astype(np.float16), "command": np.array(command)}
+    write_entries(path, "recipe", entries, extra={"label_counts": np.array(json.dumps(counts, sort_keys=True))})
 
 
 def load_visual_prior(path: Path = PRIOR_PATH) -> dict[str, np.ndarray]:

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .recipe_store import read_entries, write_entries
+
 ASSETS = Path(__file__).resolve().parent / "assets"
 PROJECTION_PATH = ASSETS / "embedded_projection.npz"
 
@@ -121,26 +123,14 @@ class TextProjection:
 
 def load_projections(path: Path = PROJECTION_PATH) -> dict[str, TextProjection]:
     """base recipe -> its stored projection (one entry per recipe ``--fit-embedded`` was run for); {} when none."""
-    out: dict[str, TextProjection] = {}
-    if not path.exists():
-        return out
-    with np.load(path, allow_pickle=False) as z:
-        for k in z.files:
-            if k.startswith("base_recipe_"):
-                i = k.removeprefix("base_recipe_")
-                out[str(z[k])] = TextProjection(W=z[f"W_{i}"].astype(np.float32), blend=float(z[f"blend_{i}"]),
-                                                lam=float(z[f"lam_{i}"]), base_recipe=str(z[k]),
-                                                command=str(z[f"command_{i}"]))
-    return out
+    return {r: TextProjection(W=e["W"].astype(np.float32), blend=float(e["blend"]), lam=float(e["lam"]), base_recipe=r,
+                              command=str(e["command"]))
+            for r, e in read_entries(path, "base_recipe").items()}
 
 
 def save_projection(proj: TextProjection, path: Path = PROJECTION_PATH) -> None:
     """Store (or replace) the projection of ``proj.base_recipe``, keeping the other recipes' (float32, no pickle)."""
-    entries = load_projections(path)
-    entries[proj.base_recipe] = proj
-    arrays: dict[str, np.ndarray] = {}
-    for i, (recipe, p) in enumerate(sorted(entries.items())):
-        arrays.update({f"W_{i}": p.W.astype(np.float32), f"blend_{i}": np.float64(p.blend),
-                       f"lam_{i}": np.float64(p.lam), f"base_recipe_{i}": np.array(recipe),
-                       f"command_{i}": np.array(p.command)})
-    np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
+    entries = read_entries(path, "base_recipe")
+    entries[proj.base_recipe] = {"W": proj.W.astype(np.float32), "blend": np.float64(proj.blend),
+                                 "lam": np.float64(proj.lam), "command": np.array(proj.command)}
+    write_entries(path, "base_recipe", entries)
