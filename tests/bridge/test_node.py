@@ -90,7 +90,11 @@ def test_ros_robot_frames_reach_the_graph_goals_reach_nav2_markers_reach_rviz(
     # reaches through its second session (SCOUT_ROS__CONNECT); SCOUT's bus keeps its test namespace.
     ros_bus = LoopbackBus(namespace="")
     ros_router = RouterSession(ros_bus).__enter__()
-    ros_session = open_session(ros_bus.peer_config())
+    try:
+        ros_session = open_session(ros_bus.peer_config())
+    except BaseException:
+        ros_router.__exit__()  # the router must not outlive a failed start
+        raise
     robot: RosRobot | None = None
     try:
         robot = RosRobot(ros_session)
