@@ -24,6 +24,7 @@ from typing import Any, Generic, Literal, TypeVar
 import zenoh
 
 from common import keys as K
+from common import msgscan
 from common.log import kv
 from common.messages import (
     ERROR_CODES,
@@ -35,6 +36,7 @@ from common.messages import (
     decode,
     encode,
 )
+from common.msgscan import ScanError
 
 M = TypeVar("M", bound=Message)
 log = logging.getLogger("scout.bus")
@@ -264,16 +266,6 @@ class _Bin:
         self.nbytes = nbytes
 
 
-class _ScanError(Exception):
-    pass
-
-
-# msgpack headers: numbers of a fixed width, and items whose length follows in 1, 2 or 4 bytes.
-_FIXED = {0xCA: 4, 0xCB: 8, 0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8, 0xD0: 1, 0xD1: 2, 0xD2: 4, 0xD3: 8}
-_SIZED = {0xC4: ("bin", 1), 0xC5: ("bin", 2), 0xC6: ("bin", 4), 0xD9: ("str", 1), 0xDA: ("str", 2),
-          0xDB: ("str", 4), 0xDC: ("array", 2), 0xDD: ("array", 4), 0xDE: ("map", 2), 0xDF: ("map", 4)}
-
-
 class _HeaderScan:
     """Walks a msgpack payload reading headers and small values only: bin and long str bodies are skipped by
     offset, so nothing of the payload's size is allocated. Finds what ``PayloadLimit`` checks (declared array
@@ -284,55 +276,17 @@ class _HeaderScan:
         self.limit = limit
         self.items = 0
 
-    def _need(self, pos: int, n: int) -> None:
-        if pos + n > len(self.buf):
-            raise _ScanError("truncated")
-
-    def _uint(self, pos: int, n: int) -> int:
-        self._need(pos, n)
-        return int.from_bytes(self.buf[pos:pos + n], "big")
-
-    def _header(self, pos: int) -> tuple[str, int, int]:
-        """(kind, length-or-value, position after the header) for the item at ``pos``."""
-        self._need(pos, 1)
-        b = self.buf[pos]
-        pos += 1
-        if b <= 0x7F:
-            return "int", b, pos
-        if b >= 0xE0:
-            return "int", b - 0x100, pos
-        if 0x80 <= b <= 0x8F:
-            return "map", b & 0x0F, pos
-        if 0x90 <= b <= 0x9F:
-            return "array", b & 0x0F, pos
-        if 0xA0 <= b <= 0xBF:
-            return "str", b & 0x1F, pos
-        if b in (0xC0, 0xC2, 0xC3):
-            return "scalar", 0, pos
-        if b in _FIXED:
-            n = _FIXED[b]
-            value = self._uint(pos, n) if 0xCC <= b <= 0xCF else -1
-            return ("int" if 0xCC <= b <= 0xD3 else "scalar"), value, pos + n
-        if b in _SIZED:
-            kind, n = _SIZED[b]
-            return kind, self._uint(pos, n), pos + n
-        if b in (0xC7, 0xC8, 0xC9):  # ext: the decoder refuses it; skip its body here
-            n = {0xC7: 1, 0xC8: 2, 0xC9: 4}[b]
-            return "bin", self._uint(pos, n), pos + n + 1
-        if 0xD4 <= b <= 0xD8:
-            return "bin", 1 << (b - 0xD4), pos + 1
-        raise _ScanError(f"byte 0x{b:02x} is not msgpack")
-
     def value(self, pos: int, path: str, depth: int = 0) -> tuple[Any, int]:
         """The item at ``pos``: small values as Python objects, skipped containers and bodies as None/_Bin."""
         self.items += 1
         if self.items > MAX_SCAN_ITEMS or depth > 32:
-            raise _ScanError("too many or too deeply nested items")
-        kind, n, pos = self._header(pos)
+            raise ScanError("too many or too deeply nested items")
+        kind, n, pos = msgscan.header(self.buf, pos)
         if kind in ("int", "scalar"):
             return n, pos
         if kind in ("bin", "str"):
-            self._need(pos, n)
+            if pos + n > len(self.buf):
+                raise ScanError("truncated")
             if kind == "str" and n <= 64:
                 return bytes(self.buf[pos:pos + n]).decode("utf-8", "replace"), pos + n
             return _Bin(n), pos + n
@@ -359,7 +313,7 @@ class _HeaderScan:
     def _check_items(self, path: str, n: int) -> None:
         most = self.limit.max_items.get(path)
         if most is not None and n > most:
-            raise _ScanError(f"{path}: declares {n} items, more than {most} for {self.limit.source}")
+            raise ScanError(f"{path}: declares {n} items, more than {most} for {self.limit.source}")
 
     def _check_shape(self, path: str, shape: Any) -> None:
         axes = self.limit.max_axes.get(path)
@@ -370,7 +324,7 @@ class _HeaderScan:
         over = [f"axis {i}: {s} > {a}" for i, (s, a) in enumerate(zip(shape, axes, strict=True))
                 if a is not None and s > a]
         if over:
-            raise _ScanError(f"{path}: declared shape {shape} exceeds {list(axes)} for {self.limit.source} "
+            raise ScanError(f"{path}: declared shape {shape} exceeds {list(axes)} for {self.limit.source} "
                              f"({', '.join(over)})")
 
 
@@ -380,7 +334,7 @@ def check_declared_shapes(payload: bytes, limit: PayloadLimit) -> str | None:
     scan = _HeaderScan(payload, limit)
     try:
         scan.value(0, "")
-    except _ScanError as exc:
+    except ScanError as exc:
         text = str(exc)
         return None if text == "truncated" or text.endswith("is not msgpack") else text
     return None

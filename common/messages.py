@@ -36,6 +36,7 @@ from typing import Any, ClassVar, TypeVar, Union, get_args, get_origin
 import msgpack
 import numpy as np
 
+from common import msgscan
 from common.geometry import PinholeIntrinsics, is_rigid
 
 SCHEMA_VERSION = 2  # 2: belief/existence fields on graph nodes, view quality, label priors
@@ -171,6 +172,8 @@ def _to_wire(value: Any) -> Any:
 # Top-level arrays at least this large are joined into the payload as they are: ``packb`` would copy them into its
 # growing buffer and then into the bytes it returns (a 640x480 RGB-D frame: 0.8 ms instead of 0.2 ms).
 _JOIN_BIN_BYTES = 64 * 1024
+# Items the decoder's walk reads (outside the large arrays) before it gives up and copies: it is pure Python.
+_CUT_SCAN_ITEMS = 256
 
 
 def _bin_header(nbytes: int) -> bytes:
@@ -248,7 +251,7 @@ def _array_from_wire(raw: Any, spec: ArraySpec, path: str) -> np.ndarray:
         raise DecodeError(f"{path}: dtype {dtype_name!r} is not allowed")
     if not isinstance(shape, list) or not all(type(s) is int and s >= 0 for s in shape) or len(shape) > 8:
         raise DecodeError(f"{path}: shape must be a list of non-negative ints, got {shape!r}")
-    if not isinstance(data, bytes):
+    if not isinstance(data, (bytes, memoryview)):  # a memoryview: a body decode cut out of the payload
         raise DecodeError(f"{path}: data must be binary")
     dtype = np.dtype(dtype_name)
     count = math.prod(shape)
@@ -258,6 +261,7 @@ def _array_from_wire(raw: Any, spec: ArraySpec, path: str) -> np.ndarray:
     if len(data) != nbytes:
         raise DecodeError(f"{path}: shape {shape} of {dtype_name} needs {nbytes} bytes, got {len(data)}")
     arr = np.frombuffer(data, dtype=dtype).reshape(shape)
+    arr.flags.writeable = False  # a view of the payload (of a caller's bytearray, too): never written through
     _check_array(arr, spec, path)
     return arr
 
@@ -349,8 +353,9 @@ def _dataclass_from_wire(raw: Any, cls: type[M], path: str) -> M:
     return obj
 
 
-def validate(msg: Any, path: str = "") -> None:
-    """Run array specs and ``_check`` rules on a message built in code (decode does the same on the wire)."""
+def validate(msg: Any, path: str = "", *, arrays: bool = True) -> None:
+    """Run array specs and ``_check`` rules on a message built in code (decode does the same on the wire);
+    ``arrays=False`` leaves out the array specs (decode has checked them while building the arrays)."""
     for f in dataclasses.fields(msg):
         value = getattr(msg, f.name)
         sub = f"{path}.{f.name}" if path else f.name
@@ -363,22 +368,70 @@ def validate(msg: Any, path: str = "") -> None:
         if "array" in f.metadata and value is not None:
             if not isinstance(value, np.ndarray):
                 raise DecodeError(f"{sub}: expected a numpy array, got {type(value).__name__}")
-            _check_array(value, f.metadata["array"], sub)
+            if arrays:
+                _check_array(value, f.metadata["array"], sub)
         elif dataclasses.is_dataclass(value):
-            validate(value, sub)
+            validate(value, sub, arrays=arrays)
         elif isinstance(value, list):
             for i, item in enumerate(value):
                 if dataclasses.is_dataclass(item):
-                    validate(item, f"{sub}[{i}]")
+                    validate(item, f"{sub}[{i}]", arrays=arrays)
     if isinstance(msg, Message) or hasattr(msg, "_check"):
         msg._check()
 
 
+def _cut_large_bins(buf: memoryview) -> tuple[bytes, dict[str, memoryview]] | None:
+    """The payload with the bodies of its large top-level arrays cut out (each ``data`` bin replaced by an empty
+    one), and those bodies as views of ``buf``: ``unpackb`` would copy them. None when there is none, or when the
+    top level is not a plain map the walk can read within its budget (the ordinary decode then names any fault)."""
+    try:
+        kind, entries, pos = msgscan.header(buf, 0)
+        if kind != "map" or entries > 64:
+            return None
+        budget = _CUT_SCAN_ITEMS
+        kept: list[memoryview | bytes] = []
+        cuts: dict[str, memoryview] = {}
+        seen: set[str] = set()
+        start = 0
+        for _ in range(entries):
+            key, pos = msgscan.short_str(buf, pos)
+            if key in seen:
+                return None  # a repeated key: the last one wins in unpackb, which a cut must not second-guess
+            kind, n, inner = msgscan.header(buf, pos)
+            if key is not None:
+                seen.add(key)
+            if key is None or kind != "map" or n != 3:
+                pos, budget = msgscan.skip(buf, pos, budget=budget)
+                continue
+            pos = inner
+            for _ in range(3):  # the array map: dtype, shape, data in any order
+                sub, pos = msgscan.short_str(buf, pos)
+                kind, n, body = msgscan.header(buf, pos)
+                if sub == "data" and kind == "bin" and buf[pos] in (0xC5, 0xC6) and n >= _JOIN_BIN_BYTES:
+                    if body + n > len(buf):
+                        return None
+                    kept += (buf[start:pos], b"\xc4\x00")
+                    cuts[key] = buf[body:body + n]
+                    start = pos = body + n
+                else:
+                    pos, budget = msgscan.skip(buf, pos, budget=budget)
+    except msgscan.ScanError:
+        return None
+    if not cuts:
+        return None
+    kept.append(buf[start:])
+    return b"".join(kept), cuts
+
+
 def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
-    """Parse and validate a payload as ``cls``; raises ``DecodeError`` with a one-line reason."""
+    """Parse and validate a payload as ``cls``; raises ``DecodeError`` with a one-line reason.
+
+    Large top-level arrays (a frame's images) are not copied: their arrays are read-only views of ``payload``."""
+    view = memoryview(payload).cast("B") if not isinstance(payload, bytes) else memoryview(payload)
+    cut = _cut_large_bins(view) if len(view) >= _JOIN_BIN_BYTES else None
     try:
         raw = msgpack.unpackb(
-            bytes(payload),
+            cut[0] if cut is not None else view,
             raw=False,
             ext_hook=_refuse_ext,
             strict_map_key=True,
@@ -393,6 +446,8 @@ def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
         raise DecodeError(f"not valid msgpack: {type(exc).__name__}: {exc}", code="malformed", field="") from exc
     if not isinstance(raw, dict):
         raise DecodeError(f"top level must be a map, got {type(raw).__name__}", code="malformed", field="")
+    for key, body in (cut[1] if cut is not None else {}).items():
+        raw[key]["data"] = body  # the walk saw raw[key] as an array map with an (emptied) data bin
     schema = raw.get("schema")
     if type(schema) is not int:  # 1.0 == 1 and True == 1 in Python: neither is the version number 1
         raise DecodeError(f"schema: must be the integer {SCHEMA_VERSION}, got {schema!r} ({type(schema).__name__})",
@@ -408,7 +463,7 @@ def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
                           code="wrong_type", field="type")
     cls._check_wire(raw)  # type: ignore[attr-defined]
     msg = _dataclass_from_wire(raw, cls, "")
-    validate(msg)
+    validate(msg, arrays=False)  # _array_from_wire checked every array already
     return msg
 
 

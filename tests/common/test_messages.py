@@ -87,6 +87,54 @@ def test_decoded_arrays_are_read_only_views() -> None:
         frame.depth[0, 0] = 1.0
 
 
+def _frame_wire(width: int = 640, height: int = 480) -> dict:
+    return msgpack.unpackb(m.encode(sample_messages(width=width, height=height)[K.FRAME]))
+
+
+def test_large_arrays_are_decoded_as_views_of_the_payload() -> None:
+    """A 640x480 frame's images are not copied out of the payload (unpackb would copy 2 MB), and equal the sent ones."""
+    frame = sample_messages(width=640, height=480)[K.FRAME]
+    payload = m.encode(frame)
+    back = m.decode(m.Frame, payload)
+    whole = np.frombuffer(payload, dtype=np.uint8)
+    assert np.shares_memory(back.depth, whole) and np.shares_memory(back.rgb, whole)
+    assert not np.shares_memory(back.T_world_cam, whole)  # small arrays go through unpackb as before
+    assert_same(frame, back)
+    mutable = m.decode(m.Frame, bytearray(payload))
+    with pytest.raises(ValueError):
+        mutable.rgb[0, 0, 0] = 1  # a view of the caller's bytearray is still read-only
+
+
+def test_large_array_decoding_refuses_what_the_copying_decoder_refuses() -> None:
+    wire = _frame_wire()
+    depth = np.frombuffer(wire["depth"]["data"], dtype=np.float32).copy()
+    depth[12345] = np.nan
+    _reject(m.Frame, {**wire, "depth": {**wire["depth"], "data": depth.tobytes()}}, "NaN or infinite")
+    _reject(m.Frame, {**wire, "depth": {**wire["depth"], "shape": [480, 641]}}, "needs")
+    payload = msgpack.packb(wire, use_bin_type=True)
+    body = payload.index(wire["depth"]["data"][:64])
+    for end in (body - 3, body + 10, body + len(wire["depth"]["data"]) - 1):  # in the header, in the body
+        with pytest.raises(m.DecodeError):
+            m.decode(m.Frame, payload[:end])
+
+
+def test_a_repeated_key_decodes_as_msgpack_reads_it() -> None:
+    """msgpack keeps the last of repeated keys; the view-cutting walk must not pick the first instead."""
+    wire = _frame_wire()
+    other = np.full((480, 640), 2.5, dtype=np.float32)
+    rest = msgpack.packb({k: v for k, v in wire.items() if k != "depth"}, use_bin_type=True)
+    assert len(wire) + 1 < 16  # so that every map header here is a one-byte fixmap
+    packer = msgpack.Packer(use_bin_type=True)
+
+    def twice(last: object) -> bytes:
+        return (bytes([0x80 | (len(wire) + 1)]) + packer.pack("depth") + packer.pack(wire["depth"]) + rest[1:]
+                + packer.pack("depth") + packer.pack(last))
+
+    np.testing.assert_array_equal(m.decode(m.Frame, twice({**wire["depth"], "data": other.tobytes()})).depth, other)
+    with pytest.raises(m.DecodeError, match="expected an array map"):
+        m.decode(m.Frame, twice(7))
+
+
 def _wire(msg: m.Message) -> dict:
     return msgpack.unpackb(m.encode(msg))
 
