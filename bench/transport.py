@@ -5,9 +5,14 @@ Topology as in ``scout run``: a hub (router session) in this process, the subscr
 a peer in a child process, all on loopback. Latency is measured from just before ``encode`` in the publisher to
 just after ``decode`` in the subscriber (one machine, one clock). The bare run sends the same encoded bytes with a
 plain ``zenoh`` publisher (BLOCK congestion control, as SCOUT's frames) to a plain subscriber that takes the payload
-as bytes, timed from just before ``put`` to the callback, with the send time in the attachment. The two run in
-alternating rounds on the same hub, so that machine load falls on both alike. Targets: p50 < 10 ms, codec < 2 ms,
-SCOUT p50 within 1.2x of bare Zenoh's.
+as bytes, timed from just before ``put`` to the callback, with the send time in the attachment. All methods run in
+alternating rounds on the same hub, so that machine load falls on all alike. A third method in the same rounds,
+"bare + codec", is the bare pair with SCOUT's codec on both ends (``encode`` of each frame before ``put``,
+``decode`` in the callback): it splits SCOUT's extra time into the codec's share and the ``Node``'s (size checks,
+counters, the guarded callback). A fourth, "bare + copy", only joins the frame's arrays into one ``bytes`` before
+each put: the one copy any encoder pays with zenoh-python, whose ``put`` takes ``bytes``/``bytearray``/``str``
+only (no buffer protocol, no list of buffers; its SHM buffers too), so its ratio is a floor for any codec.
+Targets: p50 < 10 ms, codec < 2 ms, SCOUT p50 within 1.2x of bare Zenoh's.
 
     python bench/transport.py [--frames 300] [--rate-hz 30] [--rounds 2]
 """
@@ -15,6 +20,7 @@ SCOUT p50 within 1.2x of bare Zenoh's.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import struct
 import subprocess
@@ -34,6 +40,10 @@ from common import messages as m
 from common.bus import BusConfig, Node
 from common.geometry import PinholeIntrinsics, camera_pose
 from common.testing import LoopbackBus, RouterSession, wait_until
+
+#: scout: SCOUT's Node on both ends; bare: plain Zenoh sessions, pre-encoded bytes; codec: plain sessions + codec;
+#: copy: plain sessions, the publisher joining the frame's two arrays into one bytes object before each put.
+METHODS = ("scout", "bare", "codec", "copy")
 
 
 def make_frame(frame_id: int, *, width: int = 640, height: int = 480) -> m.Frame:
@@ -57,25 +67,34 @@ def _paced(frames: int, rate_hz: float) -> Iterator[int]:
         time.sleep(max(0.0, next_t - time.monotonic()))
 
 
-def run_bare_publisher(bus: BusConfig, frames: int, rate_hz: float) -> None:
-    """The same encoded frame bytes with a plain Zenoh publisher; the send time travels in the attachment."""
-    payload = m.encode(make_frame(0))
+def run_bare_publisher(bus: BusConfig, frames: int, rate_hz: float, *, method: str = "bare") -> None:
+    """The same encoded frame bytes with a plain Zenoh publisher; the send time travels in the attachment.
+    ``codec``: each frame is encoded just before its put; ``copy``: its arrays joined (timed from before either)."""
+    template = make_frame(0)
+    payload = m.encode(template)
+    head = payload[:len(payload) - template.rgb.nbytes - template.depth.nbytes]  # same size; never decoded
     with zenoh.open(bus.zenoh_config()) as session:
         pub = session.declare_publisher(K.full_key(bus.robot, K.FRAME),
                                         congestion_control=zenoh.CongestionControl.BLOCK)
         # The stub types matching_status as bool; at run time it is a MatchingStatus with .matching.
         if not wait_until(lambda: bool(pub.matching_status.matching), timeout_s=20.0):  # type: ignore[attr-defined]
             raise SystemExit("no bare subscriber appeared")
-        for _ in _paced(frames, rate_hz):
-            pub.put(payload, attachment=struct.pack("<d", time.time()))
+        for i in _paced(frames, rate_hz):
+            sent_s = time.time()
+            if method == "copy":
+                payload = b"".join((head, template.rgb.data.cast("B"), template.depth.data.cast("B")))
+            elif method == "codec":
+                payload = m.encode(m.Frame(frame_id=i, goal_id=0, stamp_s=sent_s, T_world_cam=template.T_world_cam,
+                                           intrinsics=template.intrinsics, rgb=template.rgb, depth=template.depth))
+            pub.put(payload, attachment=struct.pack("<d", sent_s))
         time.sleep(0.5)
         pub.undeclare()
 
 
-def run_publisher(endpoint: str, namespace: str, frames: int, rate_hz: float, *, bare: bool = False) -> None:
+def run_publisher(endpoint: str, namespace: str, frames: int, rate_hz: float, *, method: str) -> None:
     bus = BusConfig(mode="peer", connect=[endpoint], namespace=namespace)
-    if bare:
-        run_bare_publisher(bus, frames, rate_hz)
+    if method != "scout":
+        run_bare_publisher(bus, frames, rate_hz, method=method)
         return
     template = make_frame(0)
     with Node("bench-pub", bus) as node:
@@ -103,8 +122,8 @@ def codec_times_ms(iterations: int = 200) -> tuple[list[float], list[float]]:
     return enc, dec
 
 
-def _run_child(lb: LoopbackBus, *, frames: int, rate_hz: float, bare: bool) -> None:
-    cmd = [sys.executable, __file__, "--role", "bare-pub" if bare else "pub", "--endpoint", lb.endpoint,
+def _run_child(lb: LoopbackBus, *, frames: int, rate_hz: float, method: str) -> None:
+    cmd = [sys.executable, __file__, "--role", f"{method}-pub", "--endpoint", lb.endpoint,
            "--namespace", lb.namespace, "--frames", str(frames), "--rate-hz", str(rate_hz)]
     child = subprocess.Popen(cmd)
     try:
@@ -124,12 +143,12 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=300, help="frames per method, split over the rounds")
     p.add_argument("--rate-hz", type=float, default=30.0)
     p.add_argument("--rounds", type=int, default=2, help="alternating SCOUT / bare rounds")
-    p.add_argument("--role", choices=["bench", "pub", "bare-pub"], default="bench")
+    p.add_argument("--role", choices=["bench", *(f"{x}-pub" for x in METHODS)], default="bench")
     p.add_argument("--endpoint", default="")
     p.add_argument("--namespace", default="")
     args = p.parse_args()
     if args.role != "bench":
-        run_publisher(args.endpoint, args.namespace, args.frames, args.rate_hz, bare=args.role == "bare-pub")
+        run_publisher(args.endpoint, args.namespace, args.frames, args.rate_hz, method=args.role.split("-")[0])
         return
 
     enc, dec = codec_times_ms()
@@ -137,8 +156,7 @@ def main() -> None:
     lb = LoopbackBus()
     per_round = max(10, args.frames // args.rounds)
     lock = threading.Lock()
-    scout_ms: list[float] = []
-    bare_ms: list[float] = []
+    latencies: dict[str, list[float]] = {method: [] for method in METHODS}
     current: list[float] = []
 
     def on_frame(msg: m.Frame) -> None:
@@ -146,11 +164,13 @@ def main() -> None:
         with lock:
             current.append(dt_ms)
 
-    def on_bare(sample: zenoh.Sample) -> None:
+    def on_bare(sample: zenoh.Sample, *, codec: bool) -> None:
         payload = sample.payload.to_bytes()  # what a receiver needs before it can decode
         attachment = sample.attachment
         if attachment is None or not payload:
             return
+        if codec:
+            m.decode(m.Frame, payload)
         dt_ms = (time.time() - struct.unpack("<d", attachment.to_bytes())[0]) * 1e3
         with lock:
             current.append(dt_ms)
@@ -158,22 +178,24 @@ def main() -> None:
     bare_key = K.full_key(lb.robot, K.FRAME)
     with RouterSession(lb):
         for _ in range(args.rounds):
-            for bare, sink in ((False, scout_ms), (True, bare_ms)):
+            for method in METHODS:
                 with lock:
                     current.clear()
-                # One receiving session per round, opened for it alone: the router never fans a frame out to the
-                # other method's subscriber.
-                if bare:
-                    with zenoh.open(lb.peer_config().zenoh_config()) as session:
-                        sub = session.declare_subscriber(bare_key, on_bare)
-                        _run_child(lb, frames=per_round, rate_hz=args.rate_hz, bare=True)
-                        sub.undeclare()
-                else:
+                # One receiving session per round, opened for it alone: the router never fans a frame out to
+                # another method's subscriber.
+                if method == "scout":
                     with Node("bench-sub", lb.peer_config(), handle_signals=False) as node:
                         node.subscribe(K.FRAME, on_frame)
-                        _run_child(lb, frames=per_round, rate_hz=args.rate_hz, bare=False)
+                        _run_child(lb, frames=per_round, rate_hz=args.rate_hz, method=method)
+                else:
+                    with zenoh.open(lb.peer_config().zenoh_config()) as session:
+                        sub = session.declare_subscriber(
+                            bare_key, functools.partial(on_bare, codec=method == "codec"))
+                        _run_child(lb, frames=per_round, rate_hz=args.rate_hz, method=method)
+                        sub.undeclare()
                 with lock:
-                    sink.extend(current[5:])  # the first frames of a round include route set-up
+                    latencies[method].extend(current[5:])  # the first frames of a round include route set-up
+    scout_ms, bare_ms, codec_ms, copy_ms = (latencies[x] for x in METHODS)
     frames_received = len(scout_ms) + 5 * args.rounds
     scout_p50, bare_p50 = _p(scout_ms, 50), _p(bare_ms, 50)
     result = {
@@ -186,6 +208,10 @@ def main() -> None:
         "bare_zenoh_p50_ms": bare_p50,
         "bare_zenoh_p99_ms": _p(bare_ms, 99),
         "ratio_to_bare_p50": round(scout_p50 / bare_p50, 3),
+        "bare_with_codec_p50_ms": _p(codec_ms, 50),
+        "bare_with_codec_ratio_p50": round(_p(codec_ms, 50) / bare_p50, 3),
+        "bare_with_copy_p50_ms": _p(copy_ms, 50),
+        "bare_with_copy_ratio_p50": round(_p(copy_ms, 50) / bare_p50, 3),
         "encode_p50_ms": round(float(np.median(enc)), 3),
         "decode_p50_ms": round(float(np.median(dec)), 3),
         "codec_p50_ms": round(float(np.median(codec)), 3),
@@ -196,6 +222,10 @@ def main() -> None:
     print(f"SCOUT publisher -> subscriber: p50 {scout_p50} ms, p99 {result['latency_p99_ms']} ms "
           "(encode to decode)")
     print(f"bare Zenoh, same bytes:        p50 {bare_p50} ms, p99 {result['bare_zenoh_p99_ms']} ms (put to callback)")
+    print(f"bare Zenoh + SCOUT's codec:    p50 {result['bare_with_codec_p50_ms']} ms (encode before put, decode in "
+          f"the callback): ratio {result['bare_with_codec_ratio_p50']}")
+    print(f"bare Zenoh + one copy:         p50 {result['bare_with_copy_p50_ms']} ms (the arrays joined before put, "
+          f"the floor of any codec here): ratio {result['bare_with_copy_ratio_p50']}")
     print(f"ratio SCOUT / bare (p50): {result['ratio_to_bare_p50']} (target <= 1.2)")
     print(f"encode + decode: p50 {result['codec_p50_ms']} ms (encode {result['encode_p50_ms']}, "
           f"decode {result['decode_p50_ms']}), p99 {result['codec_p99_ms']} ms")

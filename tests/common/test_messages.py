@@ -91,13 +91,18 @@ def _frame_wire(width: int = 640, height: int = 480) -> dict:
     return msgpack.unpackb(m.encode(sample_messages(width=width, height=height)[K.FRAME]))
 
 
-def test_large_arrays_are_decoded_as_views_of_the_payload() -> None:
-    """A 640x480 frame's images are not copied out of the payload (unpackb would copy 2 MB), and equal the sent ones."""
-    frame = sample_messages(width=640, height=480)[K.FRAME]
+@pytest.mark.parametrize("frame_id", [0, 200, 70_000, 2**40])  # 1, 2, 3 and 9 bytes: the images' offsets shift
+def test_large_arrays_are_decoded_as_aligned_views_of_the_payload(frame_id: int) -> None:
+    """A 640x480 frame's images are not copied out of the payload (unpackb would copy 2 MB) where their offset lets
+    them be aligned arrays (Open3D refuses unaligned ones); they equal the sent ones."""
+    frame = dataclasses.replace(sample_messages(width=640, height=480)[K.FRAME], frame_id=frame_id)
     payload = m.encode(frame)
     back = m.decode(m.Frame, payload)
     whole = np.frombuffer(payload, dtype=np.uint8)
-    assert np.shares_memory(back.depth, whole) and np.shares_memory(back.rgb, whole)
+    assert back.depth.flags.aligned and back.rgb.flags.aligned
+    assert np.shares_memory(back.rgb, whole)  # uint8: aligned at any offset
+    depth_at = payload.index(frame.depth.tobytes()[:256])
+    assert np.shares_memory(back.depth, whole) == ((whole.ctypes.data + depth_at) % 4 == 0)
     assert not np.shares_memory(back.T_world_cam, whole)  # small arrays go through unpackb as before
     assert_same(frame, back)
     mutable = m.decode(m.Frame, bytearray(payload))

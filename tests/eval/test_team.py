@@ -34,10 +34,14 @@ def test_two_robots_feed_one_graph_and_take_different_views(tmp_path: Path) -> N
     log = (tmp_path / "logs" / "graph.log").read_text()
     integrated = [int(w.split("=", 1)[1]) for w in log.split() if w.startswith("frame_id=")]
     assert {f % 2 for f in integrated} == {0, 1}
-    # each planner heard its teammate's views before its last decision (when a claim was pending at a decision is
-    # up to timing: the claim rule itself is tested in tests/planner/test_team.py)
+    # the planner that decided last had heard of its teammate's views by then: the teammate's first result came
+    # before its own last decision, and so before the later one. (Whether the earlier planner heard any depends on
+    # how far apart the two started under load; when a claim was pending at a decision is up to timing too: the
+    # claim rule itself is tested in tests/planner/test_team.py.)
     goals = res.goals
-    assert all(goals[r] and goals[r][-1].scores.get("team_views_taken", 0.0) >= 1.0 for r in goals), goals
+    assert all(goals[r] for r in goals), goals
+    last = max(goals, key=lambda r: goals[r][-1].stamp_s)
+    assert goals[last][-1].scores.get("team_views_taken", 0.0) >= 1.0, goals
     assert distinct_views(goals["robot0"], goals["robot1"])
     # neither planner took its teammate's frames for foreign ones
     for r in ("robot0", "robot1"):
