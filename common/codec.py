@@ -235,7 +235,7 @@ def _array_from_wire(raw: Any, spec: ArraySpec, path: str) -> np.ndarray:
     arr = np.frombuffer(data, dtype=dtype).reshape(shape)
     if not arr.flags.aligned:  # a body cut out of the payload at an odd offset: Open3D refuses those, numpy is slow
         arr = arr.copy()
-    arr.flags.writeable = False  # a view of the payload (of a caller's bytearray, too): never written through
+    arr.flags.writeable = False  # a view of the payload: never written through
     _check_array(arr, spec, path)
     return arr
 
@@ -400,8 +400,9 @@ def _cut_large_bins(buf: memoryview) -> tuple[bytes, dict[str, memoryview]] | No
 def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
     """Parse and validate a payload as ``cls``; raises ``DecodeError`` with a one-line reason.
 
-    Large top-level arrays (a frame's images) are not copied: their arrays are read-only views of ``payload``."""
-    view = memoryview(payload).cast("B") if not isinstance(payload, bytes) else memoryview(payload)
+    Large top-level arrays (a frame's images) of ``bytes`` are not copied where their offset leaves them aligned:
+    they are read-only views of ``payload``. Other buffers are copied once first (the caller may change them)."""
+    view = memoryview(payload if isinstance(payload, bytes) else bytes(payload))
     cut = _cut_large_bins(view) if len(view) >= _JOIN_BIN_BYTES else None
     try:
         raw = msgpack.unpackb(

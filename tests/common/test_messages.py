@@ -105,9 +105,12 @@ def test_large_arrays_are_decoded_as_aligned_views_of_the_payload(frame_id: int)
     assert np.shares_memory(back.depth, whole) == ((whole.ctypes.data + depth_at) % 4 == 0)
     assert not np.shares_memory(back.T_world_cam, whole)  # small arrays go through unpackb as before
     assert_same(frame, back)
-    mutable = m.decode(m.Frame, bytearray(payload))
     with pytest.raises(ValueError):
-        mutable.rgb[0, 0, 0] = 1  # a view of the caller's bytearray is still read-only
+        back.rgb[0, 0, 0] = 1
+    mutable = bytearray(payload)
+    from_mutable = m.decode(m.Frame, mutable)
+    mutable[depth_at:depth_at + 64] = bytes(64)  # the caller reuses its buffer: the message must not change
+    assert_same(frame, from_mutable)
 
 
 def test_large_array_decoding_refuses_what_the_copying_decoder_refuses() -> None:
