@@ -21,7 +21,7 @@ from services.graph.index import BoxIndex
 from services.graph.params import PsggParams
 
 if TYPE_CHECKING:
-    from services.graph.core import ObjectNode
+    from services.graph.objects import ObjectNode
 
 Edge = tuple[int, int, str]
 

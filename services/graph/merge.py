@@ -27,7 +27,7 @@ from services.graph.params import PsggParams
 from services.graph.voxels import box_containment, box_iou, cosine, l2_normalize, overlap_from_keys, thicken
 
 if TYPE_CHECKING:
-    from services.graph.core import ObjectNode
+    from services.graph.objects import ObjectNode
 
 
 def fragment(a: ObjectNode, b: ObjectNode) -> ObjectNode:
