@@ -1,0 +1,180 @@
+"""Old against new code of the perception pipeline, interleaved frame by frame, with their outputs compared.
+
+    PYTHONPATH=. OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/perception_ab.py --frames FRAMES --views 2 \
+        --a /path/to/old/checkout --b . [--set-a key=value ...] [--set-b key=value ...]
+
+Two worker processes, one per checkout (``--a``, ``--b``: the folder put first on its PYTHONPATH), build the
+configured ``embedded`` Perceiver (``PerceptionConfig`` defaults plus ``--set-*`` overrides) for each cached scene
+(``bench/perception.py --render-frames``) and time ``Perceiver.process`` on its first ``--views`` frames. The
+driver hands each frame to both, one after the other (the first alternates), so a shared machine's load hits both
+alike and neither runs while the other is timed. For every frame it compares the observations: same count, boxes
+and masks; max abs difference of f_vis, label_scores, f_text, support points and view_quality. Prints the load
+average before and after, median and p90 ms per frame of each, and one line of JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pickle
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+FIELDS = ("f_vis", "label_scores", "f_text", "points")
+
+
+def load_frames(folder: str, views: int) -> list[tuple[dict, list]]:
+    """(meta, frames) per cached scene file, the first ``views`` frames of each (numpy only, no simulator)."""
+    from common.geometry import PinholeIntrinsics
+    from common.messages import Frame
+
+    out = []
+    for f in sorted(Path(folder).glob("*.npz")):
+        with np.load(f, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            w, h, fx, fy, cx, cy = z["K"].tolist()
+            k = PinholeIntrinsics(width=int(w), height=int(h), fx=fx, fy=fy, cx=cx, cy=cy)
+            n = min(views, len(z["T"]))
+            out.append((meta, [Frame(frame_id=i, goal_id=0, stamp_s=float(i), T_world_cam=z["T"][i], intrinsics=k,
+                                     rgb=z["rgb"][i], depth=z["depth"][i]) for i in range(n)]))
+    return out
+
+
+def worker(folder: str, views: int, overrides: dict, fd: int) -> None:
+    """Serve frames: read "scene frame" lines on stdin, write length-prefixed pickles of the outputs to ``fd``."""
+    from services.perception.backends import build_perceiver
+    from services.perception.config import PerceptionConfig
+    from services.perception.text import MiniLMEncoder
+
+    out = os.fdopen(fd, "wb")
+    scenes = load_frames(folder, views)
+    encoder = MiniLMEncoder()
+    built: tuple[int, object] | None = None
+    for line in sys.stdin:
+        si, fi = (int(v) for v in line.split())
+        meta, frames = scenes[si]
+        if built is None or built[0] != si:
+            p = build_perceiver(PerceptionConfig(vocabulary=meta["vocabulary"], **overrides), encoder=encoder)
+            p.warm_up()
+            built = (si, p)
+        p = built[1]
+        t0 = time.perf_counter()
+        obs = p.process(frames[fi])  # type: ignore[attr-defined]
+        ms = 1000 * (time.perf_counter() - t0)
+        res = {"ms": ms, "obs": [{"bbox": o.bbox_xyxy, "mask": o.mask, "label": o.label, "view_quality": o.view_quality,
+                                  **{k: getattr(o, k) for k in FIELDS}} for o in obs.observations]}
+        blob = pickle.dumps(res, protocol=pickle.HIGHEST_PROTOCOL)
+        out.write(struct.pack("<Q", len(blob)) + blob)
+        out.flush()
+
+
+def start(tree: str, args: argparse.Namespace, sets: list[str]) -> subprocess.Popen:
+    """A worker process with ``tree`` first on its PYTHONPATH; its results come on a pipe of their own."""
+    r, w = os.pipe()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(tree).resolve()), os.environ.get("PYTHONPATH", "")]))
+    cmd = [sys.executable, __file__, "--worker", str(w), "--frames", args.frames, "--views", str(args.views)]
+    for s in sets:
+        cmd += ["--set", s]
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, env=env, text=True, pass_fds=(w,))
+    os.close(w)
+    proc.result_pipe = os.fdopen(r, "rb")  # type: ignore[attr-defined]
+    return proc
+
+
+def ask(proc: subprocess.Popen, si: int, fi: int) -> dict:
+    """One frame's outputs from a worker."""
+    assert proc.stdin is not None
+    proc.stdin.write(f"{si} {fi}\n")
+    proc.stdin.flush()
+    pipe = proc.result_pipe  # type: ignore[attr-defined]
+    head = pipe.read(8)
+    if len(head) < 8:
+        raise SystemExit(f"worker {proc.args} ended (rc {proc.wait()})")
+    return pickle.loads(pipe.read(struct.unpack("<Q", head)[0]))
+
+
+def compare(a: list[dict], b: list[dict], diff: dict) -> bool:
+    """Update the max abs differences in ``diff``; False when the observations differ in count, boxes or masks."""
+    if len(a) != len(b):
+        return False
+    same = True
+    for oa, ob in zip(a, b, strict=True):
+        if not (np.array_equal(oa["bbox"], ob["bbox"]) and np.array_equal(oa["mask"], ob["mask"])):
+            same = False
+            continue
+        diff["label"] = max(diff.get("label", 0), int(oa["label"] != ob["label"]))
+        diff["view_quality"] = max(diff.get("view_quality", 0.0), abs(oa["view_quality"] - ob["view_quality"]))
+        for k in FIELDS:
+            d = float(np.abs(oa[k].astype(np.float64) - ob[k]).max()) if oa[k].shape == ob[k].shape else np.inf
+            diff[k] = max(diff.get(k, 0.0), d)
+    return same
+
+
+def load_average() -> str:
+    """The 1/5/15-minute load averages."""
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", required=True, help="folder of cached frames (bench/perception.py --render-frames)")
+    ap.add_argument("--views", type=int, default=2, help="first frames of each scene")
+    ap.add_argument("--a", default=None, help="checkout of the old code")
+    ap.add_argument("--b", default=".", help="checkout of the new code")
+    ap.add_argument("--set-a", action="append", default=[], help="PerceptionConfig override of a (key=value)")
+    ap.add_argument("--set-b", action="append", default=[], help="PerceptionConfig override of b (key=value)")
+    ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)  # its result pipe's fd
+    ap.add_argument("--set", action="append", default=[], help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker is not None:
+        sys.stdout = sys.stderr  # library chatter must not mix with anything
+        overrides = {}
+        for item in args.set:
+            key, _, val = item.partition("=")
+            try:
+                overrides[key] = json.loads(val)
+            except json.JSONDecodeError:
+                overrides[key] = val
+        worker(args.frames, args.views, overrides, args.worker)
+        return
+    if args.a is None:
+        raise SystemExit("--a (the old checkout) is required")
+    n_per = [len(fr) for _, fr in load_frames(args.frames, args.views)]
+    load0 = load_average()
+    procs = {"a": start(args.a, args, args.set_a), "b": start(args.b, args, args.set_b)}
+    times: dict[str, list[float]] = {"a": [], "b": []}
+    diff: dict = {}
+    mismatched = 0
+    k = 0
+    try:
+        for si, n in enumerate(n_per):
+            for fi in range(n):
+                order = ("a", "b") if k % 2 == 0 else ("b", "a")
+                res = {name: ask(procs[name], si, fi) for name in order}
+                k += 1
+                for name in ("a", "b"):
+                    times[name].append(res[name]["ms"])
+                mismatched += int(not compare(res["a"]["obs"], res["b"]["obs"], diff))
+            print(f"scene {si}: a {np.median(times['a']):.0f} ms, b {np.median(times['b']):.0f} ms (medians so far)",
+                  flush=True)
+    finally:
+        for p in procs.values():
+            assert p.stdin is not None
+            p.stdin.close()
+            p.wait()
+    summary = {name: {"median_ms": round(float(np.median(t)), 1), "p90_ms": round(float(np.percentile(t, 90)), 1),
+                      "frames": len(t)} for name, t in times.items()}
+    summary |= {"frames_with_different_observations": mismatched, "max_abs_diff": diff,
+                "load_average_before": load0, "load_average_after": load_average(), "checkout_a": args.a, "checkout_b": args.b,
+                "set_a": args.set_a, "set_b": args.set_b}
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
