@@ -171,8 +171,8 @@ def main() -> None:
     summary = {name: {"median_ms": round(float(np.median(t)), 1), "p90_ms": round(float(np.percentile(t, 90)), 1),
                       "frames": len(t)} for name, t in times.items()}
     summary |= {"frames_with_different_observations": mismatched, "max_abs_diff": diff,
-                "load_average_before": load0, "load_average_after": load_average(), "checkout_a": args.a, "checkout_b": args.b,
-                "set_a": args.set_a, "set_b": args.set_b}
+                "load_average_before": load0, "load_average_after": load_average(), "checkout_a": args.a,
+                "checkout_b": args.b, "set_a": args.set_a, "set_b": args.set_b}
     print(json.dumps(summary))
 
 
