@@ -45,7 +45,7 @@ from .core import Proposal, mask_bbox
 from .text import l2_normalize
 
 if TYPE_CHECKING:
-    from .embedded import SSDDetector
+    from .ssd import SSDDetector
 
 DZ_ABS_M = 0.02
 DZ_REL = 0.03
