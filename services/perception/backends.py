@@ -74,7 +74,8 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
     emb = ConSEEmbedder(encoder=encoder, top_k=cfg.conse_top_k, center=cfg.center_text_space,
                         crop_margin=cfg.crop_margin, crop_fill=cfg.crop_fill, prompt_templates=cfg.prompt_templates,
                         prior_adjust=cfg.prior_adjust, prior_power=cfg.prior_power, ssd_weight=cfg.ssd_expert_weight,
-                        ssd=SSDExpert(tile=cfg.ssd_tile) if cfg.ssd_expert_weight > 0 else None,
+                        ssd=SSDExpert(tile=cfg.ssd_tile, threads=cfg.model_threads) if cfg.ssd_expert_weight > 0
+                        else None, workers=cfg.model_workers, num_threads=cfg.model_threads,
                         visual_calibration=cfg.visual_calibration, fusion_weight_crop=params.fusion_weight_crop,
                         projections=load_projections() if cfg.learned_projection else None)
     return Perceiver(backend="embedded", labels=cfg.vocabulary, detector=proposer, segmenter=proposer, embedder=emb,

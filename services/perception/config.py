@@ -75,6 +75,15 @@ class PerceptionConfig:
     ssd_expert_weight: float = 0.5
     #: The SSD expert's mosaic: tile x tile proposal crops per 300 x 300 forward pass.
     ssd_tile: int = 2
+    #: Worker threads of the model invocations (workers.py): each has its own EfficientNet interpreter and takes
+    #: crops from one queue, one of them runs the SSD pass first, and meanwhile the support points are denoised
+    #: on the calling thread. 1: all one after the other on the calling thread (the former path). The outputs
+    #: are the same either way (bit for bit).
+    model_workers: int = 2
+    #: Intra-op threads of each model invocation (EfficientNet interpreter; OpenCV DNN, process-wide). 1 with 2
+    #: workers uses two cores best (the SSD: 91 ms on one thread, 57 ms on two, i.e. 114 core-ms); 2 with 1
+    #: worker is the former path.
+    model_threads: int = 1
     #: ConSE: number T of top ImageNet classes whose text embeddings are mixed.
     conse_top_k: int = 10
     #: Centre the text space on the mean ImageNet class-name embedding (removes the shared "object" direction).
@@ -154,6 +163,9 @@ class PerceptionConfig:
             raise ValueError(f"ssd_expert_weight must be in [0, 1), got {self.ssd_expert_weight}")
         if not 0.0 <= self.prior_power <= 2.0:
             raise ValueError(f"prior_power must be in [0, 2], got {self.prior_power}")
+        if self.model_workers < 1 or self.model_threads < 1:
+            raise ValueError(f"model_workers and model_threads must be >= 1, got {self.model_workers}, "
+                             f"{self.model_threads}")
         if self.ssd_tile < 1:
             raise ValueError(f"ssd_tile must be >= 1, got {self.ssd_tile}")
         if self.crop_fill not in ("zero", "mean"):

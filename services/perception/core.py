@@ -358,30 +358,44 @@ class Perceiver:
         p = self.params
         proposals = self.detector.detect(frame, self.labels)
         proposals = self.segmenter.segment(frame, proposals) if proposals else []
-        kept: list[tuple[Proposal, np.ndarray, tuple[int, int, int, int]]] = []
         depth_ok = (frame.depth > 0) & (frame.depth <= p.max_depth_m)
+        candidates: list[Proposal] = []
         for prop in proposals:
             if prop.mask is None or prop.score < p.min_confidence:
                 continue
             mask = prop.mask.astype(bool) & depth_ok
             if int(mask.sum()) < p.min_mask_pixels:
                 continue
-            pts = backproject(frame.depth, frame.intrinsics, T_world_cam=frame.T_world_cam, mask=mask)
+            prop.mask = mask
+            candidates.append(prop)
+        # An embedder with ``start_instances`` classifies on worker threads while the support points are denoised
+        # here (that needs the GIL, the models do not); it is told afterwards which proposals were kept.
+        start = getattr(self.embedder, "start_instances", None)
+        pending = start(frame, candidates, fusion_weight_crop=p.fusion_weight_crop, labels=self.labels) \
+            if callable(start) and candidates else None
+        kept: list[tuple[int, Proposal, np.ndarray, tuple[int, int, int, int]]] = []
+        for ci, prop in enumerate(candidates):
+            assert prop.mask is not None
+            pts = backproject(frame.depth, frame.intrinsics, T_world_cam=frame.T_world_cam, mask=prop.mask)
             pts = denoise_points(pts, eps_m=p.dbscan_eps_m, min_points=p.dbscan_min_points, voxel_m=p.voxel_m,
                                  max_points=p.max_support_points)
             if len(pts) < p.min_points:
                 continue
-            box = mask_bbox(mask)
+            box = mask_bbox(prop.mask)
             assert box is not None
-            prop.mask = mask
-            kept.append((prop, pts.astype(np.float32), box))
+            kept.append((ci, prop, pts.astype(np.float32), box))
         observations: list[Observation] = []
+        if pending is not None and not kept:
+            pending.finish([])  # waits for the workers (no frame's work may run on into the next)
         if kept:
-            props = [k[0] for k in kept]
-            f_vis = l2_normalize(self.embedder.embed_instances(
-                frame, props, fusion_weight_crop=p.fusion_weight_crop, labels=self.labels))
+            quality = [view_quality(k[1].mask, frame.depth) for k in kept]
+            if pending is not None:
+                f_vis = l2_normalize(pending.finish([k[0] for k in kept]))
+            else:
+                f_vis = l2_normalize(self.embedder.embed_instances(
+                    frame, [k[1] for k in kept], fusion_weight_crop=p.fusion_weight_crop, labels=self.labels))
             q = in_frame_belief(f_vis, self.label_embeddings, p.tau, self.label_log_prior)
-            for i, (prop, pts, box) in enumerate(kept):
+            for i, (_, prop, pts, box) in enumerate(kept):
                 if prop.label is not None:  # class-conditioned detector: its label and score (Grounding DINO)
                     label, confidence = prop.label, float(prop.score)
                 else:
@@ -398,7 +412,7 @@ class Perceiver:
                     label=label,
                     confidence=confidence,
                     label_scores=q[i].astype(np.float32),
-                    view_quality=view_quality(prop.mask, frame.depth),
+                    view_quality=quality[i],
                 ))
         return Observations(frame_id=frame.frame_id, stamp_s=frame.stamp_s, backend=self.backend,
                             vocabulary_id=self.vocabulary_id, T_world_cam=np.asarray(frame.T_world_cam, np.float64),

@@ -37,7 +37,7 @@ Visual prior (``visual_calibration``), estimated once on proposals of many rando
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import cv2
@@ -70,6 +70,7 @@ from .segmentation import (  # noqa: F401
 # the SSD models live in ssd.py; their names stay importable from this module
 from .ssd import COCO_NAMES, SSD_MIN_SCORE, SSD_SIZE, SSDDetector, SSDExpert, models_dir  # noqa: F401
 from .text import MiniLMEncoder, l2_normalize
+from .workers import ModelWorkers, Pending
 
 CLASSIFIER_SIZE = 280
 PROMPT_TEMPLATES = ("a photo of a {}.", "a photo of the {}.", "a close-up photo of a {}.", "a photo of a small {}.",
@@ -173,7 +174,7 @@ class ConSEEmbedder:
                  label_prior: tuple[np.ndarray, str] | None = None, ssd_weight: float = 0.0,
                  ssd: SSDExpert | None = None, prior_power: float = 0.0,
                  label_counts: dict[str, int] | None = None,
-                 projections: Mapping[str, TextProjection] | None = None) -> None:
+                 projections: Mapping[str, TextProjection] | None = None, workers: int = 1) -> None:
         from ai_edge_litert.interpreter import Interpreter
 
         folder = folder or models_dir()
@@ -188,8 +189,15 @@ class ConSEEmbedder:
         if visual_calibration not in ("none", "mean", "prior"):
             raise ValueError(f"visual_calibration must be none, mean or prior, got {visual_calibration!r}")
         self.visual_calibration = visual_calibration
-        self.interp = Interpreter(model_path=str(folder / "efficientnet_lite3.tflite"), num_threads=num_threads)
-        self.interp.allocate_tensors()
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        # one interpreter per worker thread (an interpreter is not thread-safe), see workers.py
+        interps = [Interpreter(model_path=str(folder / "efficientnet_lite3.tflite"), num_threads=num_threads)
+                   for _ in range(workers)]
+        for it in interps:
+            it.allocate_tensors()
+        self.interp = interps[0]
+        self.workers = ModelWorkers(interps)
         inp, outp = self.interp.get_input_details()[0], self.interp.get_output_details()[0]
         self._in, self._out = inp["index"], outp["index"]
         self._out_scale, self._out_zero = outp["quantization"]
@@ -279,12 +287,13 @@ class ConSEEmbedder:
         return prior_adjustment(self.prior_f @ l2_normalize(label_embeddings).T, tau, target=target)
 
     def _prepare(self, img: np.ndarray, fill: np.ndarray | None) -> np.ndarray:
-        return cv2.resize(square_pad(img, fill), (CLASSIFIER_SIZE, CLASSIFIER_SIZE), interpolation=cv2.INTER_AREA)
+        return cv2.resize(padded(img, fill), (CLASSIFIER_SIZE, CLASSIFIER_SIZE), interpolation=cv2.INTER_AREA)
 
-    def _classify(self, x: np.ndarray) -> np.ndarray:
-        self.interp.set_tensor(self._in, x[None])
-        self.interp.invoke()
-        q = self.interp.get_tensor(self._out)[0].astype(np.float32)
+    def _classify(self, x: np.ndarray, interp: object | None = None) -> np.ndarray:
+        it = self.interp if interp is None else interp
+        it.set_tensor(self._in, x[None])  # type: ignore[attr-defined]
+        it.invoke()  # type: ignore[attr-defined]
+        q = it.get_tensor(self._out)[0].astype(np.float32)  # type: ignore[attr-defined]
         return (q - self._out_zero) * self._out_scale
 
     def probabilities(self, img: np.ndarray, fill: np.ndarray | None = None) -> np.ndarray:
@@ -329,7 +338,8 @@ class ConSEEmbedder:
     def warm_up(self) -> None:
         """One classifier pass (and one SSD pass) on a blank crop, so that the first frame is not slower."""
         blank = np.zeros((CLASSIFIER_SIZE, CLASSIFIER_SIZE, 3), dtype=np.uint8)
-        self.probabilities(blank)
+        for it in self.workers.models:
+            self._classify(blank, it)
         if self.ssd is not None:
             self.ssd.scores([blank])
 
@@ -363,30 +373,45 @@ class ConSEEmbedder:
 
     def embed_instances(self, frame: Frame, proposals: list[Proposal], *, fusion_weight_crop: float,
                         labels: Sequence[str]) -> np.ndarray:
-        """f_vis = normalize(w f(crop) + (1 - w) f(masked crop)) per proposal (one crop skipped at w = 0 or 1);
-        all crops of the frame are classified in one ``probabilities_batch`` call."""
+        """f_vis = normalize(w f(crop) + (1 - w) f(masked crop)) per proposal (one crop skipped at w = 0 or 1),
+        fused with the SSD expert and projected as configured: ``start_instances`` then ``finish`` on all."""
+        pending = self.start_instances(frame, proposals, fusion_weight_crop=fusion_weight_crop, labels=labels)
+        return pending.finish(range(len(proposals)))
+
+    def start_instances(self, frame: Frame, proposals: list[Proposal], *, fusion_weight_crop: float,
+                        labels: Sequence[str]) -> PendingInstances:
+        """Start classifying every crop of ``proposals`` (and the SSD pass over their mosaics) on the worker
+        threads and return at once (with one worker: everything done here); ``finish(keep)`` gives f_vis of the
+        proposals kept. The core denoises the support points meanwhile (which proposals it keeps is known only
+        then; it rarely drops one)."""
         w = fusion_weight_crop
         imgs: list[np.ndarray] = []
         fills: list[np.ndarray | None] = []
-        ssd_imgs: list[np.ndarray] = []
+        box_crops: list[tuple[np.ndarray, np.ndarray | None]] = []
         for prop in proposals:
             crop, masked, fill = self.crops(frame.rgb, prop)
-            if self.ssd is not None:
-                ssd_imgs.append(square_pad(crop, fill))
+            box_crops.append((crop, fill))
             if w > 0:
                 imgs.append(crop)
                 fills.append(fill)
             if w < 1:
                 imgs.append(masked)
                 fills.append(fill)
-        probs = self.probabilities_batch(imgs, fills) if imgs else np.zeros((0, len(self.class_names)), np.float32)
+        ssd = self.ssd
+        run_ssd = None if ssd is None else (lambda: ssd.scores([padded(c, f) for c, f in box_crops]))
+        pending = self.workers.run(len(imgs), len(self.class_names),
+                                   lambda it, i: self._classify(self._prepare(imgs[i], fills[i]), it), run_ssd)
+        return PendingInstances(self, pending, box_crops, w)
+
+    def finish_instances(self, probs: np.ndarray, ssd_scores: np.ndarray | None, w: float) -> np.ndarray:
+        """f_vis of proposals from their crops' probabilities (box crop first) and SSD scores (rows in order)."""
+        n = len(ssd_scores) if ssd_scores is not None else len(probs) // (int(w > 0) + int(w < 1))
         per = int(w > 0) + int(w < 1)
-        raw = np.zeros((len(proposals), self.encoder.dim), dtype=np.float32)
-        for i in range(len(proposals)):
+        raw = np.zeros((n, self.encoder.dim), dtype=np.float32)
+        for i in range(n):
             pc = probs[per * i] if w > 0 else None
             pm = probs[per * i + per - 1] if w < 1 else None
             raw[i] = self.fused(pc, pm, w)
-        ssd_scores = self.ssd.scores(ssd_imgs) if self.ssd is not None else None
         self.last_ssd = ssd_scores
         if ssd_scores is not None and self.ssd_weight > 0:
             raw = np.stack([self.combine(raw[i], ssd_scores[i]) for i in range(len(raw))]) if len(raw) else raw
@@ -398,3 +423,37 @@ class ConSEEmbedder:
         self.last_inputs = raw
         self.last_probs = (probs, per)  # the crops' probabilities (box crop first), for the benchmarks
         return l2_normalize(raw) if len(raw) else np.zeros((0, self.dim), dtype=np.float32)
+
+
+def padded(img: np.ndarray, fill: np.ndarray | None) -> np.ndarray:
+    """``core.square_pad`` of an (h, w, 3) uint8 image (centred square, padding ``fill``, black when None), by
+    OpenCV's border copy: the same pixels without filling the whole square first."""
+    h, w = img.shape[:2]
+    if h == 0 or w == 0:
+        return square_pad(img, fill)
+    s = max(h, w)
+    y, x = (s - h) // 2, (s - w) // 2
+    value = (0, 0, 0) if fill is None else tuple(int(v) for v in fill)
+    return cv2.copyMakeBorder(img, y, s - h - y, x, s - w - x, cv2.BORDER_CONSTANT, value=value)
+
+
+class PendingInstances:
+    """Crops of a frame's proposals being classified (``ConSEEmbedder.start_instances``)."""
+
+    def __init__(self, embedder: ConSEEmbedder, pending: Pending,
+                 box_crops: list[tuple[np.ndarray, np.ndarray | None]], w: float) -> None:
+        self.embedder, self.pending, self.box_crops, self.w = embedder, pending, box_crops, w
+
+    def finish(self, keep: Iterable[int]) -> np.ndarray:
+        """(len(keep), D) f_vis of the proposals ``keep`` (indices in start order); waits for the workers. The SSD
+        mosaics group proposals four by four, so when a proposal was dropped the SSD pass is redone on the kept
+        ones' crops (as the serial path, which ran it after the drop)."""
+        keep = list(keep)
+        probs, ssd_scores = self.pending.result()
+        per = int(self.w > 0) + int(self.w < 1)
+        e = self.embedder
+        if keep != list(range(len(self.box_crops))):
+            probs = probs[[per * i + j for i in keep for j in range(per)]].reshape(-1, probs.shape[1])
+            if e.ssd is not None:
+                ssd_scores = e.ssd.scores([padded(*self.box_crops[i]) for i in keep])
+        return e.finish_instances(probs, ssd_scores, self.w)

@@ -70,7 +70,7 @@ class SSDExpert:
     crop, s_k = the highest score of a class-k detection (>= SSD_MIN_SCORE). A rendered mug crop scores cup 0.99
     alone at 300 px, 0.88-0.96 in a 2 x 2 mosaic, 0.2-0.4 in 3 x 3, so 2 x 2 quarters the cost at little loss."""
 
-    def __init__(self, *, folder: Path | None = None, tile: int = 2) -> None:
+    def __init__(self, *, folder: Path | None = None, tile: int = 2, threads: int | None = None) -> None:
         folder = folder or models_dir()
         self.net = cv2.dnn.readNetFromTensorflow(str(folder / "frozen_inference_graph.pb"),
                                                  str(folder / "ssd_mobilenet_v2_coco_2018_03_29.pbtxt"))
@@ -79,6 +79,9 @@ class SSDExpert:
         if tile < 1:
             raise ValueError(f"tile must be >= 1, got {tile}")
         self.tile = tile
+        #: OpenCV's thread count during the forward passes (process-wide in OpenCV, so set before each pass;
+        #: None leaves it as it is): 1 when the classifier crops run beside it on the other core (workers.py)
+        self.threads = threads
 
     def scores(self, imgs: Sequence[np.ndarray]) -> np.ndarray:
         """(len(imgs), len(self.names)) best detection score per COCO class of each (already square) RGB image."""
@@ -89,6 +92,8 @@ class SSDExpert:
         g = self.tile
         cell = SSD_SIZE // g
         per = g * g
+        if self.threads is not None and cv2.getNumThreads() != self.threads:
+            cv2.setNumThreads(self.threads)
         for start in range(0, len(imgs), per):
             chunk = imgs[start: start + per]
             mosaic = np.zeros((SSD_SIZE, SSD_SIZE, 3), dtype=np.uint8)

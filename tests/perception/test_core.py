@@ -228,3 +228,45 @@ def test_perceiver_publishes_and_applies_the_label_prior() -> None:
     for o in obs:
         assert o.label == "b" and float(o.label_scores[1]) == pytest.approx(want, rel=1e-5)
         assert 0.0 < o.view_quality <= 1.0
+
+
+class _StartingEmbedder(_BiasedEmbedder):
+    """Records what the core starts and which of those it keeps (``start_instances`` / ``finish``)."""
+
+    def __init__(self) -> None:
+        self.started: list = []
+        self.kept: list[int] = []
+
+    def start_instances(self, frame, proposals, *, fusion_weight_crop, labels):  # type: ignore[no-untyped-def]
+        self.started = list(proposals)
+        outer = self
+
+        class _Pending:
+            def finish(self, keep):  # type: ignore[no-untyped-def]
+                outer.kept = list(keep)
+                return outer.embed_instances(frame, [outer.started[i] for i in outer.kept],
+                                             fusion_weight_crop=fusion_weight_crop, labels=labels)
+
+        return _Pending()
+
+
+def test_perceiver_starts_the_embedder_before_denoising_and_keeps_only_denoised_proposals() -> None:
+    from services.perception.core import Perceiver, PipelineParams
+    from services.perception.embedded import DepthProposer
+
+    prop = DepthProposer(min_mask_pixels=40, max_instance_extent_m=0.9, max_depth_m=8.0)
+    frame, _ = synthetic_frame(width=160, height=120)
+    emb = _StartingEmbedder()
+    params = PipelineParams(tau=2.0, min_mask_pixels=40, min_points=5)
+    obs = Perceiver(backend="embedded", labels=["a", "b"], detector=prop, segmenter=prop, embedder=emb,
+                    params=params).process(frame).observations
+    assert obs and len(emb.started) == len(obs) and emb.kept == list(range(len(obs)))
+    # a support-point minimum only the largest instance meets: all are started, one is kept and observed
+    sizes = [int(p.mask.sum()) for p in emb.started]
+    big = int(np.argmax(sizes))
+    emb2 = _StartingEmbedder()
+    few = Perceiver(backend="embedded", labels=["a", "b"], detector=prop, segmenter=prop, embedder=emb2,
+                    params=PipelineParams(tau=2.0, min_mask_pixels=40, min_points=len(obs[big].points)))
+    out = few.process(frame).observations
+    assert len(emb2.started) == len(obs) and emb2.kept == [big] and len(out) == 1
+    assert np.array_equal(out[0].mask, obs[big].mask)

@@ -355,3 +355,32 @@ def test_a_learned_projection_is_used_only_for_the_recipe_it_was_fitted_for(enco
     assert e3.projection is p1
     f3 = e3.embed_instances(frame, props, fusion_weight_crop=1.0, labels=["lamp", "mug"])
     assert np.allclose(f3 @ lamp, 1.0, atol=1e-5)
+
+
+def test_worker_threads_give_the_serial_paths_f_vis_bit_for_bit(encoder) -> None:  # type: ignore[no-untyped-def]
+    """Two worker threads (one single-threaded interpreter each, the SSD pass on one of them, workers.py) give
+    exactly the serial path's crop probabilities, SSD scores and f_vis, also when the core drops a proposal after
+    the crops were started (the SSD mosaics are then regrouped, as the serial path groups the kept ones)."""
+    from services.perception.embedded import SSDExpert
+
+    serial = ConSEEmbedder(encoder=encoder, ssd=SSDExpert(), ssd_weight=0.5, prior_adjust=False, num_threads=2)
+    threaded = ConSEEmbedder(encoder=encoder, ssd=SSDExpert(threads=1), ssd_weight=0.5, prior_adjust=False,
+                             num_threads=1, workers=2)
+    assert len(threaded.workers.models) == 2 and threaded.workers.models[0] is not threaded.workers.models[1]
+    frame, _ = synthetic_frame(width=320, height=240)
+    props = DepthProposer(min_mask_pixels=60, max_instance_extent_m=0.9, max_depth_m=8.0,
+                          propose_structures=False).detect(frame, [])
+    props = props * 2  # 6 proposals: two SSD mosaics
+    for w in (0.75, 1.0):
+        f_serial = serial.embed_instances(frame, props, fusion_weight_crop=w, labels=["lamp", "mug"])
+        p_serial, ssd_serial = serial.last_probs[0].copy(), serial.last_ssd
+        f_threaded = threaded.embed_instances(frame, props, fusion_weight_crop=w, labels=["lamp", "mug"])
+        assert f_serial.shape == (6, threaded.dim) and np.array_equal(f_serial, f_threaded)
+        assert np.array_equal(p_serial, threaded.last_probs[0]) and np.array_equal(ssd_serial, threaded.last_ssd)
+        keep = [0, 2, 3, 5]
+        pending = threaded.start_instances(frame, props, fusion_weight_crop=w, labels=["lamp", "mug"])
+        f_kept = pending.finish(keep)
+        want = serial.embed_instances(frame, [props[i] for i in keep], fusion_weight_crop=w, labels=["lamp", "mug"])
+        assert np.array_equal(f_kept, want) and np.array_equal(threaded.last_ssd, serial.last_ssd)
+    # the kept subset regroups the mosaics: its SSD scores are not a row subset of all six's
+    assert not np.array_equal(ssd_serial[keep], serial.last_ssd)
