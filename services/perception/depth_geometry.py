@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .text import l2_normalize
-
 DZ_ABS_M = 0.02
 DZ_REL = 0.03
 UP_NORMAL_Z = 0.85  # |n_z| above this counts as a horizontal surface
@@ -28,13 +26,34 @@ def point_map(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float, T_w
 
 
 def normals_from_points(P: np.ndarray) -> np.ndarray:
-    """Unit surface normals (H, W, 3) from central differences of a point map (borders replicated)."""
-    dx = np.zeros_like(P)
-    dy = np.zeros_like(P)
-    dx[:, 1:-1] = P[:, 2:] - P[:, :-2]
-    dy[1:-1] = P[2:] - P[:-2]
-    n = np.cross(dx, dy)
-    return l2_normalize(n, axis=-1)
+    """Unit surface normals (H, W, 3) float32 from central differences of a point map: normalize(dx x dy), dx
+    and dy zero on the border columns and rows (so the normal is 0 there)."""
+    # Per component on (H, W) planes rather than np.cross and a norm over the strided last axis of (H, W, 3):
+    # half the time, and the same float32 operations in the same order (the same bits: (x^2 + y^2) + z^2).
+    h, w = P.shape[:2]
+    dx = np.zeros((3, h, w), P.dtype)  # the cross product in P's dtype, then float32 (as l2_normalize did)
+    dy = np.zeros((3, h, w), P.dtype)
+    for i in range(3):
+        np.subtract(P[:, 2:, i], P[:, :-2, i], out=dx[i, :, 1:-1])
+        np.subtract(P[2:, :, i], P[:-2, :, i], out=dy[i, 1:-1])
+    (ax, ay, az), (bx, by, bz) = dx, dy
+    n0 = ay * bz
+    n0 -= az * by
+    n1 = az * bx
+    n1 -= ax * bz
+    n2 = ax * by
+    n2 -= ay * bx
+    n0, n1, n2 = (c.astype(np.float32, copy=False) for c in (n0, n1, n2))
+    norm = n0 * n0
+    norm += n1 * n1
+    norm += n2 * n2
+    np.sqrt(norm, out=norm)
+    ok = norm > 0
+    out = np.zeros((h, w, 3), np.float32)
+    for i, c in enumerate((n0, n1, n2)):
+        np.divide(c, norm, out=c, where=ok)
+        out[..., i] = np.where(ok, c, 0.0)
+    return out
 
 
 def depth_edges(depth: np.ndarray) -> np.ndarray:
@@ -88,8 +107,18 @@ def median_normal(normals: np.ndarray) -> np.ndarray | None:
     return None if norm < 1e-6 else n / norm
 
 
+def piece_rows(A: np.ndarray, piece: np.ndarray, box: tuple[int, int, int, int] | None) -> np.ndarray:
+    """``A[piece]`` for an (H, W, ...) array and an (H, W) mask, indexing only the window ``box`` (x0, y0, x1, y1)
+    when given (it must hold every pixel of ``piece``): the same rows in the same order."""
+    if box is None:
+        return A[piece]
+    x0, y0, x1, y1 = box
+    return A[y0:y1, x0:x1][piece[y0:y1, x0:x1]]
+
+
 def vertical_plane_fragment(P: np.ndarray, N: np.ndarray, valid: np.ndarray, piece: np.ndarray, *,
-                            cam_xyz: np.ndarray, max_extent_m: float, stride: int = 2, refine: bool = False) -> bool:
+                            cam_xyz: np.ndarray, max_extent_m: float, stride: int = 2, refine: bool = False,
+                            box: tuple[int, int, int, int] | None = None) -> bool:
     """True if the pixels ``piece`` lie on a vertical plane (median normal n with |n_z| < VERT_NORMAL_Z, >=
     PLANAR_SHARE of its normals parallel to n) that the frame shows extending beyond ``max_extent_m``: the 2-98
     percentile spread of all valid pixels with |n . x - d| < PLANE_TOL_M and a parallel normal, horizontally along
@@ -97,25 +126,27 @@ def vertical_plane_fragment(P: np.ndarray, N: np.ndarray, valid: np.ndarray, pie
     and that bounds the room: at most BEYOND_SHARE of the valid pixels lie more than BEYOND_M behind it, seen from
     the camera centre ``cam_xyz`` (world frame). With ``refine``, planar means >= PLANAR_SHARE of its points
     within PLANE_TOL_M of that plane, and the plane is refitted to all its pixels before the extent and
-    room-boundary tests.
+    room-boundary tests. ``box`` (x0, y0, x1, y1), when given, holds every pixel of ``piece``: only that window
+    is indexed for the piece's own points (the same points in the same order, without a pass over the frame).
     Class-agnostic: it asks only whether the piece belongs to a large flat wall."""
-    Np = N[piece]
+    Np, Pp = piece_rows(N, piece, box), piece_rows(P, piece, box)
     n = median_normal(Np)
     if n is None:
         return False
     if abs(n[2]) >= VERT_NORMAL_Z:
         return False
-    d = float(np.median(P[piece] @ n))
+    d = float(np.median(Pp @ n))
     if refine:
         # Planar by distance, not by normals: a wall piece at the floor or by a corner has mixed normals along
         # that edge (central differences across it) though its points lie on the wall (issue 14: 29 of the 68
         # room-background predictions on train failed the normal test).
-        if (np.abs(P[piece] @ n - d) < PLANE_TOL_M).mean() < PLANAR_SHARE:
+        if (np.abs(Pp @ n - d) < PLANE_TOL_M).mean() < PLANAR_SHARE:
             return False
     elif (np.abs(Np @ n) > COPLANAR_COS).mean() < PLANAR_SHARE:
         return False
     Ps, Ns = P[::stride, ::stride], N[::stride, ::stride]
-    on_plane = valid[::stride, ::stride] & (np.abs(Ps @ n - d) < PLANE_TOL_M) & (np.abs(Ns @ n) > COPLANAR_COS)
+    dist = Ps @ n  # kept for the room-boundary test while n stays (the matmul over the frame is the costly part)
+    on_plane = valid[::stride, ::stride] & (np.abs(dist - d) < PLANE_TOL_M) & (np.abs(Ns @ n) > COPLANAR_COS)
     pts = Ps[on_plane]
     if len(pts) < 2:
         return False
@@ -128,14 +159,15 @@ def vertical_plane_fragment(P: np.ndarray, N: np.ndarray, valid: np.ndarray, pie
         if abs(float(n2 @ n)) > COPLANAR_COS and abs(n2[2]) < VERT_NORMAL_Z:
             n = (n2 * np.sign(float(n2 @ n))).astype(np.float32)
             d = float(c @ n)
-            on_plane = (valid[::stride, ::stride] & (np.abs(Ps @ n - d) < PLANE_TOL_M)
+            dist = Ps @ n
+            on_plane = (valid[::stride, ::stride] & (np.abs(dist - d) < PLANE_TOL_M)
                         & (np.abs(Ns @ n) > COPLANAR_COS))
             pts = Ps[on_plane]
             if len(pts) < 2:
                 return False
     # room boundary: nothing is seen beyond a wall (a box face or a panel has the room behind it)
     cam_side = np.sign(float(cam_xyz @ n) - d)
-    beyond = valid[::stride, ::stride] & (cam_side * (Ps @ n - d) < -BEYOND_M)
+    beyond = valid[::stride, ::stride] & (cam_side * (dist - d) < -BEYOND_M)
     if beyond.sum() > BEYOND_SHARE * valid[::stride, ::stride].sum():
         return False
     along = np.array([-n[1], n[0], 0.0], dtype=np.float32)  # horizontal direction in the plane

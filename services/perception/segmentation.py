@@ -58,6 +58,7 @@ from .depth_geometry import (  # noqa: F401
     depth_edges,
     median_normal,
     normals_from_points,
+    piece_rows,
     point_map,
     support_plane_heights,
     vertical_plane_fragment,
@@ -110,9 +111,10 @@ class DepthProposer:
         heights = P[..., 2]
         plane_min = max(50, int(PLANE_MIN_SHARE * valid.sum()))
         planes = support_plane_heights(heights[up], min_count=plane_min)
-        support = np.zeros_like(valid)
+        plane_px = np.zeros_like(valid)  # the up-facing pixels on the support planes
         for hz in planes:
-            support |= up & (np.abs(heights - hz) < PLANE_TOL_M)
+            plane_px |= up & (np.abs(heights - hz) < PLANE_TOL_M)
+        support = plane_px.copy()
         # Everything at or below the lowest support plane is floor.
         if planes:
             support |= valid & (heights < min(planes) + PLANE_TOL_M)
@@ -134,7 +136,8 @@ class DepthProposer:
             mask = np.zeros_like(valid)
             mask[y: y + h, x: x + w] = sub
             if self.drop_wall_fragments and vertical_plane_fragment(
-                    P, N, valid, mask, cam_xyz=cam_xyz, max_extent_m=self.max_extent_m, refine=self.refine_walls):
+                    P, N, valid, mask, cam_xyz=cam_xyz, max_extent_m=self.max_extent_m, refine=self.refine_walls,
+                    box=(x, y, x + w, y + h)):
                 continue
             out.append(Proposal(box_xyxy=(x, y, x + w, y + h), score=1.0, mask=mask))
         if self.join_links:
@@ -142,9 +145,6 @@ class DepthProposer:
         if self.ssd is not None:
             out.extend(self._ssd_proposals(frame, depth, free, out))
         if self.propose_structures and planes:
-            plane_px = np.zeros_like(valid)
-            for hz in planes:
-                plane_px |= up & (np.abs(heights - hz) < PLANE_TOL_M)
             structures = structure_proposals(P, valid=valid, plane_px=plane_px, edges=edges, taken=out,
                                              planes=planes, min_seed_px=max(self.min_mask_pixels, plane_min // 2),
                                              horizontal=up if self.find_top_boards else None,
@@ -210,7 +210,7 @@ def join_thin_links(P: np.ndarray, free: np.ndarray, props: list[Proposal]) -> l
     for p in objs:
         assert p.mask is not None
         taken |= p.mask
-        pts = P[p.mask]
+        pts = piece_rows(P, p.mask, p.box_xyxy)  # its box holds the mask: only that window is indexed
         lo, hi = np.percentile(pts, [2, 98], axis=0)
         stats.append((lo, hi))
     merged_into = list(range(len(objs)))
@@ -244,7 +244,7 @@ def join_thin_links(P: np.ndarray, free: np.ndarray, props: list[Proposal]) -> l
             pa.mask[y0:y1, x0:x1] |= link
             pa.box_xyxy = mask_bbox(pa.mask) or pa.box_xyxy
             merged_into[b] = a
-            pts = P[pa.mask]
+            pts = piece_rows(P, pa.mask, pa.box_xyxy)
             stats[a] = tuple(np.percentile(pts, [2, 98], axis=0))  # type: ignore[assignment]
     gone = {id(objs[i]) for i in range(len(objs)) if merged_into[i] != i}
     return [p for p in props if id(p) not in gone]

@@ -11,7 +11,15 @@ import cv2
 import numpy as np
 
 from .core import Proposal, mask_bbox
-from .depth_geometry import COPLANAR_COS, FLOOR_CLEAR_M, PLANAR_SHARE, PLANE_TOL_M, VERT_NORMAL_Z, median_normal
+from .depth_geometry import (
+    COPLANAR_COS,
+    FLOOR_CLEAR_M,
+    PLANAR_SHARE,
+    PLANE_TOL_M,
+    VERT_NORMAL_Z,
+    median_normal,
+    piece_rows,
+)
 
 STRUCT_MARGIN_M = 0.04  # a structure's prism: footprint and top of its support planes plus this
 #: an up-facing surface this far above the floor (and below FLOOR_CLEAR_M) is a low platform, not floor (issue 14:
@@ -78,14 +86,16 @@ def structure_proposals(P: np.ndarray, *, valid: np.ndarray, plane_px: np.ndarra
         for prop in taken:
             if prop.mask is None or prop.extras.get("absorbed") or not boards:
                 continue
-            pz = z[prop.mask]
-            if (prism[prop.mask]).mean() < 0.8:
+            # a proposal's box holds its mask: only that window is indexed (the same pixels, in order)
+            pz = piece_rows(z, prop.mask, prop.box_xyxy)
+            if piece_rows(prism, prop.mask, prop.box_xyxy).mean() < 0.8:
                 continue
             z_lo, z_hi = np.percentile(pz, [2, 98])
             below = z_lo < boards[0] - 2 * PLANE_TOL_M
             spans = any(z_lo < a + 2 * PLANE_TOL_M and z_hi > b - 2 * PLANE_TOL_M
                         for a, b in itertools.pairwise(boards))
-            if below or spans or (normals is not None and coplanar_panel(P, normals, prop.mask, inside)):
+            if below or spans or (normals is not None and coplanar_panel(P, normals, prop.mask, inside,
+                                                                                   box=prop.box_xyxy)):
                 inside |= prop.mask
                 prop.extras["absorbed"] = 1.0
         box = mask_bbox(inside)
@@ -140,7 +150,7 @@ def low_structure_proposals(P: np.ndarray, *, up: np.ndarray, valid: np.ndarray,
         for prop in taken:
             if prop.mask is None or prop.extras.get("absorbed") or prop.extras.get("structure"):
                 continue
-            share = float(prism[prop.mask].mean())
+            share = float(piece_rows(prism, prop.mask, prop.box_xyxy).mean())
             if share >= 0.8:
                 inside |= prop.mask
                 prop.extras["absorbed"] = 1.0
@@ -161,19 +171,21 @@ def low_structure_proposals(P: np.ndarray, *, up: np.ndarray, valid: np.ndarray,
 PANEL_SHARE = 2.0  # coplanar structure pixels, as a share of a piece's, that make the piece one of its panels
 
 
-def coplanar_panel(P: np.ndarray, N: np.ndarray, piece: np.ndarray, structure: np.ndarray) -> bool:
+def coplanar_panel(P: np.ndarray, N: np.ndarray, piece: np.ndarray, structure: np.ndarray, *,
+                   box: tuple[int, int, int, int] | None = None) -> bool:
     """True if ``piece`` is a planar vertical surface (median normal n with |n_z| < VERT_NORMAL_Z, >=
     PLANAR_SHARE of its normals parallel to n) and the ``structure`` mask holds >= PANEL_SHARE x its pixel count
     (and >= 50) pixels on the same plane (|n . x - d| < PLANE_TOL_M, parallel normal): a piece of a panel whose
     other visible part is already the structure's. Class-agnostic; a thing standing on a board is not coplanar
-    with a panel of the structure (unless flush with one)."""
-    Np = N[piece]
+    with a panel of the structure (unless flush with one). ``box`` (x0, y0, x1, y1), when given, holds every pixel
+    of ``piece`` (only that window is indexed)."""
+    Np = piece_rows(N, piece, box)
     n = median_normal(Np)
     if n is None:
         return False
     if abs(n[2]) >= VERT_NORMAL_Z or (np.abs(Np @ n) > COPLANAR_COS).mean() < PLANAR_SHARE:
         return False
-    d = float(np.median(P[piece] @ n))
+    d = float(np.median(piece_rows(P, piece, box) @ n))
     ys, xs = np.nonzero(structure)
     if ys.size == 0:
         return False

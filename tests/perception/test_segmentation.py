@@ -9,10 +9,12 @@ from services.perception.segmentation import (
     DepthProposer,
     coplanar_panel,
     normals_from_points,
+    piece_rows,
     top_board_height,
     vertical_plane_fragment,
 )
 from services.perception.synthetic import Box, synthetic_frame
+from services.perception.text import l2_normalize
 
 FLOOR = Box((-1.0, -3.0, -0.02), (4.0, 3.0, 0.0), -1, (120, 120, 120))
 WALL = Box((3.0, -3.0, 0.0), (3.05, 3.0, 2.5), -1, (200, 200, 190))
@@ -143,3 +145,33 @@ def test_a_wall_piece_at_the_floor_with_mixed_normals_is_a_wall_fragment_with_th
     cam = np.array([0.0, 0.0, 1.0])
     assert not vertical_plane_fragment(P, N, valid, piece, cam_xyz=cam, max_extent_m=0.9)  # normal test fails
     assert vertical_plane_fragment(P, N, valid, piece, cam_xyz=cam, max_extent_m=0.9, refine=True)
+    # given the piece's box, only that window is indexed: the same answer
+    assert vertical_plane_fragment(P, N, valid, piece, cam_xyz=cam, max_extent_m=0.9, refine=True,
+                                   box=(40, 55, 52, 59))
+
+
+def test_normals_are_the_normalised_cross_product_bit_for_bit() -> None:
+    """normals_from_points works per component (speed); its result is np.cross of the central differences,
+    normalised in float32, to the bit (float32 and float64 point maps, zero normals on the border and where the
+    differences vanish)."""
+    rng = np.random.default_rng(3)
+    for dtype in (np.float32, np.float64):
+        P = rng.normal(size=(23, 31, 3)).astype(dtype)
+        P[5:9, 5:9] = 0.0
+        dx, dy = np.zeros_like(P), np.zeros_like(P)
+        dx[:, 1:-1] = P[:, 2:] - P[:, :-2]
+        dy[1:-1] = P[2:] - P[:-2]
+        want = l2_normalize(np.cross(dx, dy))
+        got = normals_from_points(P)
+        assert got.dtype == np.float32 and np.array_equal(got, want)
+        assert not got[:, 0].any() and not got[0].any() and not got[6:8, 6:8].any()
+
+
+def test_piece_rows_index_only_the_box_window() -> None:
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(20, 30, 3)).astype(np.float32)
+    piece = np.zeros((20, 30), bool)
+    piece[[3, 3, 7, 9], [4, 11, 5, 10]] = True
+    assert np.array_equal(piece_rows(A, piece, (4, 3, 12, 10)), A[piece])
+    assert np.array_equal(piece_rows(A[..., 0], piece, None), A[..., 0][piece])
+    assert len(piece_rows(A, piece, (5, 3, 12, 10))) == 3  # a box that cuts the piece drops its pixels
