@@ -7,7 +7,8 @@ Two worker processes, one per checkout (``--a``, ``--b``: the folder put first o
 configured ``embedded`` Perceiver (``PerceptionConfig`` defaults plus ``--set-*`` overrides) for each cached scene
 (``bench/perception.py --render-frames``) and time ``Perceiver.process`` on its first ``--views`` frames. The
 driver hands each frame to both, one after the other (the first alternates), so a shared machine's load hits both
-alike and neither runs while the other is timed. For every frame it compares the observations: same count, boxes
+alike and neither runs while the other is timed (CPU time per frame, all threads, is reported too: on a busy
+machine it is steadier than wall time). For every frame it compares the observations: same count, boxes
 and masks; max abs difference of f_vis, label_scores, f_text, support points and view_quality. Prints the load
 average before and after, median and p90 ms per frame of each, and one line of JSON.
 """
@@ -64,11 +65,12 @@ def worker(folder: str, views: int, overrides: dict, fd: int) -> None:
             p.warm_up()
             built = (si, p)
         p = built[1]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         obs = p.process(frames[fi])  # type: ignore[attr-defined]
-        ms = 1000 * (time.perf_counter() - t0)
-        res = {"ms": ms, "obs": [{"bbox": o.bbox_xyxy, "mask": o.mask, "label": o.label, "view_quality": o.view_quality,
-                                  **{k: getattr(o, k) for k in FIELDS}} for o in obs.observations]}
+        ms, cpu_ms = 1000 * (time.perf_counter() - t0), 1000 * (time.process_time() - c0)
+        res = {"ms": ms, "cpu_ms": cpu_ms,
+               "obs": [{"bbox": o.bbox_xyxy, "mask": o.mask, "label": o.label, "view_quality": o.view_quality,
+                        **{k: getattr(o, k) for k in FIELDS}} for o in obs.observations]}
         blob = pickle.dumps(res, protocol=pickle.HIGHEST_PROTOCOL)
         out.write(struct.pack("<Q", len(blob)) + blob)
         out.flush()
@@ -149,6 +151,7 @@ def main() -> None:
     load0 = load_average()
     procs = {"a": start(args.a, args, args.set_a), "b": start(args.b, args, args.set_b)}
     times: dict[str, list[float]] = {"a": [], "b": []}
+    cpu: dict[str, list[float]] = {"a": [], "b": []}
     diff: dict = {}
     mismatched = 0
     k = 0
@@ -160,6 +163,7 @@ def main() -> None:
                 k += 1
                 for name in ("a", "b"):
                     times[name].append(res[name]["ms"])
+                    cpu[name].append(res[name]["cpu_ms"])
                 mismatched += int(not compare(res["a"]["obs"], res["b"]["obs"], diff))
             print(f"scene {si}: a {np.median(times['a']):.0f} ms, b {np.median(times['b']):.0f} ms (medians so far)",
                   flush=True)
@@ -169,7 +173,8 @@ def main() -> None:
             p.stdin.close()
             p.wait()
     summary = {name: {"median_ms": round(float(np.median(t)), 1), "p90_ms": round(float(np.percentile(t, 90)), 1),
-                      "frames": len(t)} for name, t in times.items()}
+                      "cpu_median_ms": round(float(np.median(cpu[name])), 1), "frames": len(t)}
+               for name, t in times.items()}
     summary |= {"frames_with_different_observations": mismatched, "max_abs_diff": diff,
                 "load_average_before": load0, "load_average_after": load_average(), "checkout_a": args.a,
                 "checkout_b": args.b, "set_a": args.set_a, "set_b": args.set_b}
