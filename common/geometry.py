@@ -149,24 +149,32 @@ def backproject(
     T_world_cam: np.ndarray | None = None,
     mask: np.ndarray | None = None,
     stride: int = 1,
+    box: tuple[int, int, int, int] | None = None,
 ) -> np.ndarray:
     """Lift metric depth (0 = no return) to 3D points, (N, 3) float64.
 
     Points are in the camera frame, or in the world frame when ``T_world_cam`` is given. ``mask`` (H, W) selects
-    pixels; only pixels with finite depth > 0 are returned.
+    pixels; only pixels with finite depth > 0 are returned. ``box`` (x0, y0, x1, y1), with a mask that lies
+    inside it: only that window is scanned (the same points in the same order, without passes over the frame).
     """
     if depth.shape != (intrinsics.height, intrinsics.width):
         raise ValueError(f"depth shape {depth.shape} does not match intrinsics {intrinsics.height}x{intrinsics.width}")
-    valid = np.isfinite(depth) & (depth > 0)
+    if box is not None and (mask is None or stride > 1):
+        raise ValueError("box needs a mask and stride 1")
+    x0, y0, x1, y1 = box if box is not None else (0, 0, depth.shape[1], depth.shape[0])
+    d = depth[y0:y1, x0:x1]
+    valid = np.isfinite(d) & (d > 0)
     if mask is not None:
         if mask.shape != depth.shape:
             raise ValueError(f"mask shape {mask.shape} does not match depth shape {depth.shape}")
-        valid &= mask.astype(bool)
+        valid &= mask[y0:y1, x0:x1].astype(bool)
     if stride > 1:
         sub = np.zeros_like(valid)
         sub[stride // 2 :: stride, stride // 2 :: stride] = True
         valid &= sub
     v, u = np.nonzero(valid)
+    if box is not None:
+        v, u = v + y0, u + x0
     z = depth[v, u].astype(float)
     x = (u + 0.5 - intrinsics.cx) * z / intrinsics.fx
     y = (v + 0.5 - intrinsics.cy) * z / intrinsics.fy

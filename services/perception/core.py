@@ -376,13 +376,13 @@ class Perceiver:
         kept: list[tuple[int, Proposal, np.ndarray, tuple[int, int, int, int]]] = []
         for ci, prop in enumerate(candidates):
             assert prop.mask is not None
-            pts = backproject(frame.depth, frame.intrinsics, T_world_cam=frame.T_world_cam, mask=prop.mask)
+            box = mask_bbox(prop.mask)
+            assert box is not None
+            pts = backproject(frame.depth, frame.intrinsics, T_world_cam=frame.T_world_cam, mask=prop.mask, box=box)
             pts = denoise_points(pts, eps_m=p.dbscan_eps_m, min_points=p.dbscan_min_points, voxel_m=p.voxel_m,
                                  max_points=p.max_support_points)
             if len(pts) < p.min_points:
                 continue
-            box = mask_bbox(prop.mask)
-            assert box is not None
             kept.append((ci, prop, pts.astype(np.float32), box))
         observations: list[Observation] = []
         if pending is not None and not kept:

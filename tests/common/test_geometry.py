@@ -56,6 +56,21 @@ def test_backproject_skips_missing_depth_and_honours_mask() -> None:
         g.backproject(np.zeros((3, 3), np.float32), intr)
 
 
+def test_backproject_in_the_masks_box_gives_the_same_points() -> None:
+    rng = np.random.default_rng(0)
+    intr = g.PinholeIntrinsics(width=40, height=30, fx=35.0, fy=35.0, cx=20.3, cy=14.8)
+    depth = rng.uniform(0.5, 3.0, (30, 40)).astype(np.float32)
+    depth[rng.random((30, 40)) < 0.1] = 0.0
+    mask = np.zeros((30, 40), bool)
+    mask[7:19, 11:30] = rng.random((12, 19)) < 0.7
+    T = g.camera_pose(x_m=0.5, y_m=-1.0, yaw_rad=0.3, height_m=1.0, pitch_rad=0.2)
+    full = g.backproject(depth, intr, T_world_cam=T, mask=mask)
+    assert len(full) > 50
+    assert np.array_equal(g.backproject(depth, intr, T_world_cam=T, mask=mask, box=(11, 7, 30, 19)), full)
+    with pytest.raises(ValueError, match="box needs a mask"):
+        g.backproject(depth, intr, box=(11, 7, 30, 19))
+
+
 def test_angles() -> None:
     assert g.angular_distance(math.radians(170), math.radians(-170)) == pytest.approx(math.radians(20))
     assert g.angular_distance(0.0, math.pi) == pytest.approx(math.pi)
