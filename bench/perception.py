@@ -24,6 +24,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import sys
 import time
 from collections import defaultdict
@@ -725,6 +726,8 @@ def time_variants(args: argparse.Namespace) -> None:
         name, _, kv = item.partition(":")
         specs.append((name, parse_overrides([x for x in kv.split(",") if x])))
     times: dict[str, list[float]] = defaultdict(list)
+    cpu: dict[str, list[float]] = defaultdict(list)  # process CPU time (all threads): steadier on a busy machine
+    load0 = " ".join(f"{v:.2f}" for v in os.getloadavg())
     for meta, frames in cached_scenes(args.eval_frames):
         ps = {n: build_perceiver(PerceptionConfig(vocabulary=meta["vocabulary"], **o), encoder=encoder)
               for n, o in specs}
@@ -732,12 +735,15 @@ def time_variants(args: argparse.Namespace) -> None:
             getattr(p, "warm_up", lambda: None)()  # older Perceivers (before/after timings) have none
         for frame in frames[: args.views or len(frames)]:
             for n, p in ps.items():
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 p.process(frame)
                 times[n].append(1000 * (time.perf_counter() - t0))
+                cpu[n].append(1000 * (time.process_time() - c0))
         print(meta["scene"] + ": " + ", ".join(f"{n} {np.median(t):.0f} ms" for n, t in times.items()), flush=True)
-    print(json.dumps({n: {"median_ms": float(np.median(t)), "p90_ms": float(np.percentile(t, 90)), "frames": len(t)}
-                      for n, t in times.items()} | {"variants": dict(specs)}))
+    print(json.dumps({n: {"median_ms": float(np.median(t)), "p90_ms": float(np.percentile(t, 90)),
+                          "cpu_median_ms": float(np.median(cpu[n])), "frames": len(t)} for n, t in times.items()}
+                     | {"variants": dict(specs), "load_average_before": load0,
+                        "load_average_after": " ".join(f"{v:.2f}" for v in os.getloadavg())}))
 
 
 def main() -> None:
