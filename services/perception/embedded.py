@@ -20,8 +20,10 @@ Learned projection (``projection.py``, DeViSE-style, default on): f = normalize(
   own map (``assets/embedded_projection.npz``, one entry per recipe); used only with the recipe it was fitted for.
 Crops: the box crop with ``crop_margin`` context, and the masked crop (the mask's box, non-mask pixels filled with
   the box's mean colour with ``crop_fill="mean"``, black with "zero"); both are square-padded with the same fill
-  and resized to the classifier's 280 x 280. All crops of a frame go through ``probabilities_batch`` in one call
-  (the int8 EfficientNet-Lite3 has a fixed batch of 1, so it invokes once per crop into preallocated tensors).
+  and resized to the classifier's 280 x 280. The int8 EfficientNet-Lite3 has a fixed batch of 1, so it is invoked
+  once per crop; with ``workers`` > 1 the crops (and the SSD pass) run on worker threads, one single-threaded
+  interpreter each, while the core denoises the support points (``start_instances``, ``workers.py``; the same
+  outputs bit for bit).
 Prompt templates (``prompt_templates``, as CLIP's zero-shot recipe, Radford et al. 2021): every text, ImageNet
   class names and vocabulary labels alike, is embedded as the normalised mean over PROMPT_TEMPLATES ("a photo of
   a {}." ...), so both sides of the cosine are the same kind of sentence.

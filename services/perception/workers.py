@@ -15,6 +15,7 @@ sees the same mosaics.
 from __future__ import annotations
 
 import queue
+import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
@@ -48,6 +49,10 @@ class ModelWorkers:
         self.models = models
         self._pool = ThreadPoolExecutor(max_workers=len(models), thread_name_prefix="embedded-model") \
             if len(models) > 1 else None
+        # A model (and the first job's, the SSD net) is used by one thread at a time even when a run is started
+        # before the last one was waited for (a caller that raised in between): each job holds its model's lock.
+        self._locks = [threading.Lock() for _ in models]
+        self._first_lock = threading.Lock()
 
     def run(self, n: int, n_out: int, job: Callable[[Any, int], np.ndarray],
             first: Callable[[], Any] | None = None) -> Pending:
@@ -63,21 +68,23 @@ class ModelWorkers:
         for i in range(n):
             items.put(i)
 
-        def drain(model: Any) -> None:
-            while True:
-                try:
-                    i = items.get_nowait()
-                except queue.Empty:
-                    return
-                out[i] = job(model, i)
+        def drain(k: int) -> None:
+            with self._locks[k]:
+                while True:
+                    try:
+                        i = items.get_nowait()
+                    except queue.Empty:
+                        return
+                    out[i] = job(self.models[k], i)
 
         def first_then_drain() -> Any:
-            value = first() if first is not None else None
-            drain(self.models[0])
+            with self._first_lock:
+                value = first() if first is not None else None
+            drain(0)
             return value
 
         head = self._pool.submit(first_then_drain)
-        rest = [self._pool.submit(drain, m) for m in self.models[1:]]
+        rest = [self._pool.submit(drain, k) for k in range(1, len(self.models))]
         return Pending(out, rest, head)
 
     def close(self) -> None:
