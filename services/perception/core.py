@@ -31,6 +31,9 @@ from common.messages import Frame, Observation, Observations, Vocabulary
 
 from .text import l2_normalize
 
+# view_quality lives in view_quality.py; its names stay importable from this module
+from .view_quality import VIEW_AREA_PX, VIEW_OCCLUSION_ABS_M, VIEW_OCCLUSION_REL, view_quality  # noqa: F401
+
 # ---------------------------------------------------------------------------------------------------------------
 # Stage interfaces
 
@@ -247,62 +250,6 @@ def square_pad(img: np.ndarray, fill: np.ndarray | Sequence[int] | None = None) 
     return out
 
 
-#: view_quality: mask area (pixels) at which the area factor reaches 1 - 1/e (as the simulated sensor's g_area).
-VIEW_AREA_PX = 800.0
-#: view_quality: a contour pixel counts as occluded when a neighbour outside the mask is nearer by more than
-#: max(VIEW_OCCLUSION_ABS_M, VIEW_OCCLUSION_REL z).
-VIEW_OCCLUSION_ABS_M = 0.02
-VIEW_OCCLUSION_REL = 0.03
-
-
-def view_quality(mask: np.ndarray, depth: np.ndarray) -> float:
-    """How much of an object one view shows, in [0, 1]: g_border * g_area * g_occlusion.
-
-    ``mask`` is the instance's full-frame bool mask, ``depth`` the frame's depth (m, 0 = no return).
-    - g_border = 1 - b: b is the share of the mask's contour pixels (mask pixels with a 4-neighbour outside the
-      mask, or on the image border) that lie on the image border, i.e. where the view cuts the object;
-    - g_area = 1 - exp(-A / VIEW_AREA_PX), A the mask's pixels (small masks carry little evidence);
-    - g_occlusion = 1 - o: o is the share of the contour pixels inside the image with a 4-neighbour outside the
-      mask whose depth is valid and nearer by more than max(VIEW_OCCLUSION_ABS_M, VIEW_OCCLUSION_REL z): something
-      in front cuts the object there (a depth edge where the object is the far side).
-    An empty mask has quality 0. Pure function (numpy only).
-    """
-    m = np.asarray(mask, dtype=bool)
-    area = int(m.sum())
-    if area == 0:
-        return 0.0
-    H, W = m.shape
-    rows = np.flatnonzero(m.any(axis=1))
-    cols = np.flatnonzero(m.any(axis=0))
-    # the mask's box with one pixel of context, clipped to the image; padded by one more pixel, so that a padded
-    # pixel next to a mask pixel is always outside the image
-    wy0, wy1 = max(0, int(rows[0]) - 1), min(H, int(rows[-1]) + 2)
-    wx0, wx1 = max(0, int(cols[0]) - 1), min(W, int(cols[-1]) + 2)
-    mw = m[wy0:wy1, wx0:wx1]
-    zw = np.asarray(depth[wy0:wy1, wx0:wx1], dtype=np.float32)
-    mp, zp = np.pad(mw, 1), np.pad(zw, 1)
-    outside = np.ones(mp.shape, dtype=bool)
-    outside[1:-1, 1:-1] = False
-    thr = np.maximum(VIEW_OCCLUSION_ABS_M, VIEW_OCCLUSION_REL * zw)
-    contour = np.zeros(mw.shape, dtype=bool)
-    border = np.zeros(mw.shape, dtype=bool)
-    occluded = np.zeros(mw.shape, dtype=bool)
-    h, w = mw.shape
-    for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-        nb_m = mp[1 + dy: 1 + dy + h, 1 + dx: 1 + dx + w]
-        nb_z = zp[1 + dy: 1 + dy + h, 1 + dx: 1 + dx + w]
-        nb_out = outside[1 + dy: 1 + dy + h, 1 + dx: 1 + dx + w]
-        edge = mw & ~nb_m
-        contour |= edge
-        border |= edge & nb_out
-        occluded |= edge & ~nb_out & (nb_z > 0) & (nb_z < zw - thr)
-    n_contour = int(contour.sum())
-    b = int(border.sum()) / n_contour
-    o = int((occluded & ~border).sum()) / n_contour
-    g_area = 1.0 - float(np.exp(-area / VIEW_AREA_PX))
-    return float(np.clip((1.0 - b) * g_area * (1.0 - o), 0.0, 1.0))
-
-
 # ---------------------------------------------------------------------------------------------------------------
 # The pipeline
 
@@ -358,30 +305,44 @@ class Perceiver:
         p = self.params
         proposals = self.detector.detect(frame, self.labels)
         proposals = self.segmenter.segment(frame, proposals) if proposals else []
-        kept: list[tuple[Proposal, np.ndarray, tuple[int, int, int, int]]] = []
         depth_ok = (frame.depth > 0) & (frame.depth <= p.max_depth_m)
+        candidates: list[Proposal] = []
         for prop in proposals:
             if prop.mask is None or prop.score < p.min_confidence:
                 continue
             mask = prop.mask.astype(bool) & depth_ok
             if int(mask.sum()) < p.min_mask_pixels:
                 continue
-            pts = backproject(frame.depth, frame.intrinsics, T_world_cam=frame.T_world_cam, mask=mask)
+            prop.mask = mask
+            candidates.append(prop)
+        # An embedder with ``start_instances`` classifies on worker threads while the support points are denoised
+        # here (that needs the GIL, the models do not); it is told afterwards which proposals were kept.
+        start = getattr(self.embedder, "start_instances", None)
+        pending = start(frame, candidates, fusion_weight_crop=p.fusion_weight_crop, labels=self.labels) \
+            if callable(start) and candidates else None
+        kept: list[tuple[int, Proposal, np.ndarray, tuple[int, int, int, int]]] = []
+        for ci, prop in enumerate(candidates):
+            assert prop.mask is not None
+            box = mask_bbox(prop.mask)
+            assert box is not None
+            pts = backproject(frame.depth, frame.intrinsics, T_world_cam=frame.T_world_cam, mask=prop.mask, box=box)
             pts = denoise_points(pts, eps_m=p.dbscan_eps_m, min_points=p.dbscan_min_points, voxel_m=p.voxel_m,
                                  max_points=p.max_support_points)
             if len(pts) < p.min_points:
                 continue
-            box = mask_bbox(mask)
-            assert box is not None
-            prop.mask = mask
-            kept.append((prop, pts.astype(np.float32), box))
+            kept.append((ci, prop, pts.astype(np.float32), box))
         observations: list[Observation] = []
+        if pending is not None and not kept:
+            pending.finish([])  # waits for the workers (no frame's work may run on into the next)
         if kept:
-            props = [k[0] for k in kept]
-            f_vis = l2_normalize(self.embedder.embed_instances(
-                frame, props, fusion_weight_crop=p.fusion_weight_crop, labels=self.labels))
+            quality = [view_quality(k[1].mask, frame.depth) for k in kept]
+            if pending is not None:
+                f_vis = l2_normalize(pending.finish([k[0] for k in kept]))
+            else:
+                f_vis = l2_normalize(self.embedder.embed_instances(
+                    frame, [k[1] for k in kept], fusion_weight_crop=p.fusion_weight_crop, labels=self.labels))
             q = in_frame_belief(f_vis, self.label_embeddings, p.tau, self.label_log_prior)
-            for i, (prop, pts, box) in enumerate(kept):
+            for i, (_, prop, pts, box) in enumerate(kept):
                 if prop.label is not None:  # class-conditioned detector: its label and score (Grounding DINO)
                     label, confidence = prop.label, float(prop.score)
                 else:
@@ -398,7 +359,7 @@ class Perceiver:
                     label=label,
                     confidence=confidence,
                     label_scores=q[i].astype(np.float32),
-                    view_quality=view_quality(prop.mask, frame.depth),
+                    view_quality=quality[i],
                 ))
         return Observations(frame_id=frame.frame_id, stamp_s=frame.stamp_s, backend=self.backend,
                             vocabulary_id=self.vocabulary_id, T_world_cam=np.asarray(frame.T_world_cam, np.float64),
