@@ -7,8 +7,8 @@ intrinsics); each ray keeps only its first intersected node box (occlusion), and
 Exactness-preserving shortcuts, all vectorised (no per-ray Python loop):
 - a (candidate, node) pair is skipped when the node's box is out of range or outside the horizontal field of view;
 - of a candidate's lattice of rays, only those inside the image rectangle that bounds some surviving box's
-  projected corners are cast (``union_cells``): a ray outside every such rectangle cannot hit any box. |R(v)| still
-  counts the whole lattice.
+  projected corners are cast (``union_runs``: the union of those rectangles as runs of cells along lattice rows): a
+  ray outside every such rectangle cannot hit any box. |R(v)| still counts the whole lattice.
 - a ray's world direction is its direction at yaw 0 rotated about z (cameras differ only by yaw and position),
   tabulated per distinct yaw when there are few (the lattice's headings);
 - candidates in runs sharing one xy (one lattice point, several headings) share one range query;
@@ -20,6 +20,7 @@ around its objects) does not occlude; it is visible through rays that hit no oth
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -40,7 +41,6 @@ _BOX_TRIANGLES = np.array(
     ],
     dtype=np.uint32,
 )
-_V12 = np.dtype((np.void, 12))  # three float32 as one item
 _CORNER_BITS = np.array([[(k >> b) & 1 for b in range(3)] for k in range(8)], dtype=bool)  # (8, 3)
 
 
@@ -71,43 +71,63 @@ def enclosing_mask(box_min: np.ndarray, box_max: np.ndarray, centers: np.ndarray
     return inside.any(axis=1)
 
 
-def union_cells(group: np.ndarray, k0: np.ndarray, k1: np.ndarray, j0: np.ndarray, j1: np.ndarray, *, n_groups: int,
-                grid_h: int, grid_w: int) -> tuple[np.ndarray, np.ndarray]:
-    """Cells (group, row * grid_w + column) of the union of inclusive rectangles [j0, j1] x [k0, k1] on one
-    grid_h x grid_w grid per group, sorted (group, cell). Every rectangle's cells are enumerated and marked on one
-    boolean grid: cheaper than a difference array over every group's whole grid when the rectangles cover a small
-    part of it. int32 indices while the grids fit."""
-    n_cells = grid_h * grid_w
-    it = np.int32 if n_groups * n_cells < 2**31 else np.int64
-    k0, j0 = k0.astype(it), j0.astype(it)
-    width = k1.astype(it) - k0 + 1
-    area = width * (j1.astype(it) - j0 + 1)
-    end = np.cumsum(area, dtype=np.int64)
-    ot = it if (int(end[-1]) if len(end) else 0) < 2**31 else np.int64  # enumerated cells
-    rect = np.repeat(np.arange(len(area), dtype=it), area)
-    offset = np.arange(len(rect), dtype=ot) - (end - area).astype(ot)[rect]
-    base = (group.astype(it) * grid_h + j0) * grid_w + k0  # each rectangle's first cell
-    row, col = np.divmod(offset, width[rect])
-    flat = base[rect] + row * it(grid_w) + col
-    mask = np.zeros(n_groups * n_cells, dtype=bool)
-    mask[flat] = True
-    cell = np.flatnonzero(mask).astype(it)
-    g, rest = np.divmod(cell, it(n_cells))
-    return g, rest
+def union_runs(group: np.ndarray, k0: np.ndarray, k1: np.ndarray, j0: np.ndarray, j1: np.ndarray, *, grid_h: int,
+               grid_w: int) -> tuple[np.ndarray, np.ndarray]:
+    """The union of inclusive rectangles [j0, j1] x [k0, k1] (rows j, columns k) on one grid_h x grid_w grid per
+    group, as sorted disjoint runs of cells within a row: run i covers the flat cells start[i] ... start[i] +
+    length[i] - 1, flat cell (group * grid_h + row) * grid_w + column. Each rectangle is cut into its row segments;
+    the segments, sorted by their first cell, are merged where they overlap (a running maximum of their last cells),
+    so the work is per row segment (a few per rectangle), not per cell."""
+    it = np.int32 if (int(group.max()) + 1 if len(group) else 0) * grid_h * grid_w < 2**31 else np.int64
+    height = (j1 - j0 + 1).astype(it)
+    seg_rect = np.repeat(np.arange(len(height), dtype=it), height)
+    row = np.arange(len(seg_rect), dtype=it) + np.repeat(j0.astype(it) - (np.cumsum(height, dtype=it) - height),
+                                                           height)
+    first = (group.astype(it)[seg_rect] * it(grid_h) + row) * it(grid_w) + k0.astype(it)[seg_rect]
+    span = (k1 - k0).astype(it)[seg_rect]  # last cell - first cell, < grid_w
+    # Sort by first cell with the span in the low bits of one int64 (one sort, no argsort).
+    bits = int(grid_w).bit_length()
+    packed = np.sort((first.astype(np.int64) << bits) | span)
+    first = (packed >> bits).astype(it)
+    last = first + (packed & ((1 << bits) - 1)).astype(it)
+    reach = np.maximum.accumulate(last)  # the furthest cell covered by this segment or any before it
+    new = np.empty(len(first), dtype=bool)
+    new[:1] = True
+    # A gap before this segment starts a new run; rows never merge (a row's segments end before the next row's
+    # first cell), so a run stays in one row of one group.
+    new[1:] = first[1:] > reach[:-1]
+    starts = np.flatnonzero(new)
+    run_last = reach[np.append(starts[1:] - 1, len(first) - 1)] if len(starts) else reach[:0]
+    return first[starts], run_last - first[starts] + 1
+
+
+def expand_runs(value: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """value[i], value[i] + 1, ..., value[i] + length[i] - 1 for each run i, concatenated (a run's cells)."""
+    before = np.cumsum(length, dtype=value.dtype) - length
+    total = int(before[-1] + length[-1]) if len(length) else 0
+    return np.arange(total, dtype=value.dtype) + np.repeat(value - before, length)
 
 
 class _BoxScene:
-    def __init__(self, box_min: np.ndarray, box_max: np.ndarray) -> None:
+    """Boxes as one triangle mesh in an Open3D ``RaycastingScene``; ``ids`` are their node indices."""
+
+    def __init__(self, box_min: np.ndarray, box_max: np.ndarray, ids: np.ndarray, max_range_m: float | None) -> None:
         n = len(box_min)
         verts = box_corners(box_min, box_max).reshape(-1, 3).astype(np.float32)
         tris = (_BOX_TRIANGLES[None, :, :] + (8 * np.arange(n, dtype=np.uint32))[:, None, None]).reshape(-1, 3)
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(tris))
+        # Tensor(...) copies: the scene must not keep pointers into these temporaries.
+        self.scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(tris))  # type: ignore[call-overload]
+        # Node of each triangle (12 a box), and -1 in a last slot for a miss or a hit out of range.
+        self._node_of = np.append(np.repeat(np.asarray(ids, np.int32), len(_BOX_TRIANGLES)), np.int32(-1))
+        # t_hit is inf for a miss: compare with the largest float32 when there is no range limit.
+        self._max_range = max_range_m if max_range_m is not None else float(np.finfo(np.float32).max)
 
-    def first_hit(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(M, 6) rays -> (box index, hit distance: inf where the ray hits nothing, its box index then invalid)."""
+    def first_node(self, rays: np.ndarray) -> np.ndarray:
+        """(M, 6) float32 rays -> node index of each ray's first hit within range, -1 for none (int32)."""
         out = self.scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, dtype=np.float32)))
-        return out["primitive_ids"].numpy() // 12, out["t_hit"].numpy()
+        prim = out["primitive_ids"].numpy()
+        return self._node_of[np.where(out["t_hit"].numpy() <= self._max_range, prim, len(self._node_of) - 1)]
 
 
 class VisibilityModel:
@@ -154,12 +174,14 @@ class VisibilityModel:
             self.enclosing = np.zeros(self.n_nodes, dtype=bool)
         self._occ_ids = np.flatnonzero(~self.enclosing)
         self._enc_ids = np.flatnonzero(self.enclosing)
-        self._scene_occ = _BoxScene(self.box_min[self._occ_ids], self.box_max[self._occ_ids]) if len(
-            self._occ_ids) else None
-        self._scene_enc = _BoxScene(self.box_min[self._enc_ids], self.box_max[self._enc_ids]) if len(
-            self._enc_ids) else None
+        self._scene_occ = _BoxScene(self.box_min[self._occ_ids], self.box_max[self._occ_ids], self._occ_ids,
+                                    max_range_m) if len(self._occ_ids) else None
+        self._scene_enc = _BoxScene(self.box_min[self._enc_ids], self.box_max[self._enc_ids], self._enc_ids,
+                                    max_range_m) if len(self._enc_ids) else None
         self._radius = 0.5 * np.linalg.norm(self.box_max - self.box_min, axis=1)
+        self._bounds = np.ascontiguousarray(np.stack([self.box_min.T, self.box_max.T]))  # (lo, hi) x (x, y, z) x N
         self._tree = cKDTree(self.centers[:, :2]) if self.n_nodes else None
+        self._centers_xy = np.ascontiguousarray(self.centers[:, :2].T)  # (2, N)
         self.last_rays_cast = 0
 
     def _pairs(self, xy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -174,48 +196,38 @@ class VisibilityModel:
         r, n = mat["i"].astype(np.int64), mat["j"].astype(np.int64)
         if len(r) == 0:
             return r, n
-        dxy = self.centers[n, :2] - xy[start[r]]
-        dist = np.hypot(dxy[:, 0], dxy[:, 1])
+        # (x, y) rows of 1-D gathers: cheaper than gathering (P, 2) rows.
+        dxy = self._centers_xy[:, n] - np.ascontiguousarray(xy[start].T)[:, r]
+        dist = np.hypot(dxy[0], dxy[1])
         rad = self._radius[n]
-        near = dist <= rad
-        keep = dist - rad <= self.max_range_m if self.max_range_m is not None else np.ones(len(r), dtype=bool)
-        r, n, dxy, dist, rad, near = r[keep], n[keep], dxy[keep], dist[keep], rad[keep], near[keep]
+        if self.max_range_m is not None:
+            keep = np.flatnonzero(dist - rad <= self.max_range_m)
+            r, n, dxy, dist, rad = r[keep], n[keep], dxy[:, keep], dist[keep], rad[keep]
         # In the field of view: the angle between the heading and the bearing to the centre is at most half the FOV
         # plus the box's angular radius, i.e. cos(bearing - yaw) >= cos(width) (a width of pi or more: always).
         half = np.arcsin(np.clip(rad / np.maximum(dist, 1e-9), 0.0, 1.0))
         width = 0.5 * self.intr.fov_x_rad + half + 1e-6
         inv = 1.0 / np.maximum(dist, 1e-300)
-        ux, uy = dxy[:, 0] * inv, dxy[:, 1] * inv
-        cos_w = np.where(near | (width >= math.pi), -2.0, np.cos(np.minimum(width, math.pi)) - 1e-12)
-        # Expand every (run, node) pair to the run's candidates.
+        cos_w = np.where((dist <= rad) | (width >= math.pi), -2.0, np.cos(np.minimum(width, math.pi)) - 1e-12)
+        # Expand every (run, node) pair to the run's candidates c = start, start + 1, ...: repeats, not gathers.
         rep = run_len[r]
-        idx = np.repeat(np.arange(len(r)), rep)
-        first = np.cumsum(rep) - rep
-        c = start[r][idx] + (np.arange(len(idx)) - first[idx])
-        ok = ux[idx] * np.cos(yaw)[c] + uy[idx] * np.sin(yaw)[c] >= cos_w[idx]
-        return c[ok], n[idx[ok]]
+        c = expand_runs(start[r], rep)
+        ok = np.repeat(dxy[0] * inv, rep) * np.cos(yaw)[c] + np.repeat(dxy[1] * inv, rep) * np.sin(yaw)[c] >= (
+            np.repeat(cos_w, rep))
+        return c[ok], np.repeat(n, rep)[ok]
 
-    def compute(self, xy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-        """Vis matrix (N_candidates, N_nodes) float32 for cameras at base poses (xy (N, 2), yaw (N,))."""
-        xy = np.asarray(xy, float).reshape(-1, 2)
-        yaw = np.asarray(yaw, float).reshape(-1)
-        n_c = len(xy)
-        vis = np.zeros((n_c, self.n_nodes), dtype=np.float32)
-        self.last_rays_cast = 0
-        if n_c == 0 or self.n_nodes == 0:
-            return vis
-        pc, pn = self._pairs(xy, yaw)
-        if len(pc) == 0:
-            return vis
-        # Project the 8 corners of each pair's box; the bounding rectangle bounds the box's image. Camera frame of a
-        # point p: R0^T Rz(-yaw) (p - t), R0 the yaw-0 rotation (x0 = (0, -1, 0), y0 = (-sp, 0, -cp),
-        # z0 = (cp, 0, -sp)); corner k takes hi on axis b where bit b of k is set (``box_corners``).
+    def _rectangles(self, xy: np.ndarray, yaw: np.ndarray, pc: np.ndarray, pn: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Per (candidate, node) pair, the inclusive lattice rectangle [k0, k1] x [j0, j1] (columns, rows) that
+        bounds the box's projected corners; pairs whose box is behind the camera or off the image are dropped.
+        Returns (pair index, k0, k1, j0, j1)."""
+        # Camera frame of a point p: R0^T Rz(-yaw) (p - t), R0 the yaw-0 rotation (x0 = (0, -1, 0),
+        # y0 = (-sp, 0, -cp), z0 = (cp, 0, -sp)); corner k takes hi on axis b where bit b of k is set (``box_corners``).
         cos_c, sin_c = np.cos(yaw)[pc], np.sin(yaw)[pc]
         cp, sp = math.cos(self.pitch_rad), math.sin(self.pitch_rad)
-        lo, hi = self.box_min[pn], self.box_max[pn]
-        dx = np.stack([lo[:, 0] - xy[pc, 0], hi[:, 0] - xy[pc, 0]])  # (2, P)
-        dy = np.stack([lo[:, 1] - xy[pc, 1], hi[:, 1] - xy[pc, 1]])
-        dz = np.stack([lo[:, 2] - self.height_m, hi[:, 2] - self.height_m])
+        # Box bounds minus the camera position, (lo, hi) x (x, y, z) x P: one gather along the last axis of the
+        # (2, 3, N) bounds (contiguous per axis; much cheaper than gathering (P, 3) rows).
+        d = self._bounds[:, :, pn] - np.stack([xy[:, 0][pc], xy[:, 1][pc], np.full(len(pc), self.height_m)])
+        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]  # (2, P) each
         xr = (cos_c * dx[:, None] + sin_c * dy[None, :]).reshape(4, 1, -1)  # (x bit, y bit) -> (4, 1, P)
         yr = (cos_c * dy[None, :] - sin_c * dx[:, None]).reshape(4, 1, -1)
         z = cp * xr - sp * dz[None]  # (4, 2, P): cam z
@@ -241,53 +253,77 @@ class VisibilityModel:
         k1 = np.floor(np.clip(umax * inv_s, -1.0, gw - 1)).astype(np.int32)
         j0 = np.ceil(np.clip(vmin * inv_s, 0.0, gh)).astype(np.int32)
         j1 = np.floor(np.clip(vmax * inv_s, -1.0, gh - 1)).astype(np.int32)
-        ok = any_front & (k0 <= k1) & (j0 <= j1)
-        pc, k0, k1, j0, j1 = pc[ok], k0[ok], k1[ok], j0[ok], j1[ok]
-        if len(pc) == 0:
+        ok = np.flatnonzero(any_front & (k0 <= k1) & (j0 <= j1))
+        return ok, k0[ok], k1[ok], j0[ok], j1[ok]
+
+    def compute(self, xy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        """Vis matrix (N_candidates, N_nodes) float32 for cameras at base poses (xy (N, 2), yaw (N,))."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        yaw = np.asarray(yaw, float).reshape(-1)
+        n_c = len(xy)
+        vis = np.zeros((n_c, self.n_nodes), dtype=np.float32)
+        self.last_rays_cast = 0
+        if n_c == 0 or self.n_nodes == 0:
             return vis
+        pc, pn = self._pairs(xy, yaw)
+        ok, k0, k1, j0, j1 = self._rectangles(xy, yaw, pc, pn)
+        if len(ok) == 0:
+            return vis
+        pc = pc[ok]
+        # Candidates with some rectangle, numbered 0, 1, ... (their "group"); cells of the union of each one's
+        # rectangles as runs along lattice rows, sorted (group, cell).
         has = np.zeros(n_c, dtype=bool)
         has[pc] = True
         cands = np.flatnonzero(has)
-        local = (np.cumsum(has) - 1)[pc]
-        ci, cell = union_cells(local, k0, k1, j0, j1, n_groups=len(cands), grid_h=gh, grid_w=gw)
-        # Rays in (candidate, cell) order. World directions: the yaw-0 direction rotated about z, computed once per
-        # (distinct yaw, cell) when that is fewer than the rays (float32 products either way, as cast). Rows of three
-        # float32 are moved as one 12-byte item (``_V12``): much faster than fancy-indexing (n, 3) rows.
+        gw, gh = len(self.us), len(self.vs)
         n_cells = gh * gw
+        run_start, run_len = union_runs((np.cumsum(has) - 1)[pc], k0, k1, j0, j1, grid_h=gh, grid_w=gw)
+        run_group = run_start // n_cells
+        run_cell = run_start - run_group * n_cells
+        # A ray's world direction: its yaw-0 direction rotated about z, looked up per (distinct yaw, cell) when that
+        # table is smaller than the rays (float32 products either way, as cast). A ray's six float32 are written as
+        # three int64 (ox oy | oz dx | dy dz): native 8-byte gathers, several times faster than moving 12-byte rows.
         uyaw, yaw_idx = np.unique(yaw[cands], return_inverse=True)
-        yaw_idx = yaw_idx.astype(ci.dtype)
+        yaw_idx = yaw_idx.astype(run_start.dtype)
         cos_yaw, sin_yaw = np.cos(uyaw).astype(np.float32), np.sin(uyaw).astype(np.float32)
         d0 = self._ray_yaw0.reshape(-1, 3)
-        origins = np.concatenate([xy[cands], np.full((len(cands), 1), self.height_m)], axis=1).astype(np.float32)
-        origins_v = origins.view(_V12).reshape(-1)
-        table_v = None
-        if len(uyaw) * n_cells <= len(ci):
-            table = np.empty((len(uyaw), n_cells, 3), np.float32)
-            table[..., 0] = cos_yaw[:, None] * d0[:, 0] - sin_yaw[:, None] * d0[:, 1]
-            table[..., 1] = sin_yaw[:, None] * d0[:, 0] + cos_yaw[:, None] * d0[:, 1]
-            table[..., 2] = d0[:, 2]
-            table_v = table.reshape(-1, 3).view(_V12).reshape(-1)
-        keys = []
+        oxy = np.ascontiguousarray(xy[cands], dtype=np.float32).view(np.int64).reshape(-1)  # (ox, oy) per group
+        oz = np.float32(self.height_m)
+        n_total = int(run_len.sum())
+        table = None  # (oz, dx) and (dy, dz) per (yaw, cell), as int64
+        if len(uyaw) * n_cells <= n_total:
+            t32 = np.empty((len(uyaw), n_cells, 4), np.float32)
+            t32[..., 0] = oz
+            t32[..., 1] = cos_yaw[:, None] * d0[:, 0] - sin_yaw[:, None] * d0[:, 1]
+            t32[..., 2] = sin_yaw[:, None] * d0[:, 0] + cos_yaw[:, None] * d0[:, 1]
+            t32[..., 3] = d0[:, 2]
+            t64 = t32.view(np.int64).reshape(-1, 2)
+            table = (np.ascontiguousarray(t64[:, 0]), np.ascontiguousarray(t64[:, 1]))
         key_type = np.int32 if n_c * self.n_nodes < 2**31 else np.int64
-        for s in range(0, len(ci), self.chunk_rays):
-            c_loc, cell_s = ci[s : s + self.chunk_rays], cell[s : s + self.chunk_rays]
-            rays = np.empty((len(c_loc), 6), np.float32)  # Open3D's layout: origin, direction
-            rays_v = rays.view(_V12)  # (M, 2): origin, direction
-            group_start = np.flatnonzero(np.concatenate([[True], c_loc[1:] != c_loc[:-1]]))
-            run = np.diff(np.append(group_start, len(c_loc)))
-            rays_v[:, 0] = np.repeat(origins_v[c_loc[group_start]], run)  # c_loc is sorted
-            yi = yaw_idx[c_loc]
-            if table_v is not None:
-                rays_v[:, 1] = np.take(table_v, yi * n_cells + cell_s)
+        run_key = cands[run_group].astype(key_type) * key_type(self.n_nodes)  # key = candidate * N_nodes + node
+        # Chunks of whole runs, about chunk_rays rays each (memory).
+        cut = np.searchsorted(np.cumsum(run_len), np.arange(self.chunk_rays, n_total, self.chunk_rays))
+        bounds = np.unique(np.concatenate([[0], cut, [len(run_len)]]))
+        keys = []
+        for a, b in itertools.pairwise(bounds):
+            length, group = run_len[a:b], run_group[a:b]
+            rays = np.empty((int(length.sum()), 6), np.float32)  # Open3D's layout: origin, direction
+            rays64 = rays.view(np.int64)  # (M, 3)
+            rays64[:, 0] = np.repeat(oxy[group], length)
+            if table is not None:
+                cell_in_table = expand_runs(yaw_idx[group] * n_cells + run_cell[a:b], length)
+                rays64[:, 1] = np.take(table[0], cell_in_table)
+                rays64[:, 2] = np.take(table[1], cell_in_table)
             else:
-                d = d0[cell_s]
+                d = d0[expand_runs(run_cell[a:b], length)]
+                yi = np.repeat(yaw_idx[group], length)
                 cy, sy = cos_yaw[yi], sin_yaw[yi]
+                rays[:, 2] = oz
                 rays[:, 3] = cy * d[:, 0] - sy * d[:, 1]
                 rays[:, 4] = sy * d[:, 0] + cy * d[:, 1]
                 rays[:, 5] = d[:, 2]
             node = self._cast(rays)
-            hit = np.flatnonzero(node >= 0)
-            keys.append((cands[c_loc[hit]] * self.n_nodes + node[hit]).astype(key_type))
+            keys.append((np.repeat(run_key[a:b], length) + node.astype(key_type))[node >= 0])
             self.last_rays_cast += len(rays)
         # Vis = hits per (candidate, node) / |R(v)|, written only where there are hits (sorted keys, run lengths).
         key = np.sort(np.concatenate(keys))
@@ -299,17 +335,12 @@ class VisibilityModel:
 
     def _cast(self, rays: np.ndarray) -> np.ndarray:
         """Node index of each ray's first hit (-1 for none), honouring range and the enclosing-box rule."""
-        node = np.full(len(rays), -1, dtype=np.int64)
-        # t_hit is inf for a miss: compare with the largest float32 when there is no range limit.
-        max_range = self.max_range_m if self.max_range_m is not None else float(np.finfo(np.float32).max)
+        node = np.full(len(rays), -1, dtype=np.int32)
         if self._scene_occ is not None:
-            box, t_hit = self._scene_occ.first_hit(rays)
-            hit = np.flatnonzero(t_hit <= max_range)
-            node[hit] = self._occ_ids[box[hit]]
+            node = self._scene_occ.first_node(rays)
         if self._scene_enc is not None:
             rest = np.flatnonzero(node < 0)
             if len(rest):
-                box, t_hit = self._scene_enc.first_hit(rays[rest])
-                hit = np.flatnonzero(t_hit <= max_range)
-                node[rest[hit]] = self._enc_ids[box[hit]]
+                # Rows gathered as three int64 each (see ``compute``).
+                node[rest] = self._scene_enc.first_node(np.take(rays.view(np.int64), rest, axis=0).view(np.float32))
         return node

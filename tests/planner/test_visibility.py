@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.geometry import PinholeIntrinsics, camera_pose
-from services.planner.visibility import VisibilityModel, camera_rotations, enclosing_mask, union_cells
+from services.planner.visibility import VisibilityModel, camera_rotations, enclosing_mask, expand_runs, union_runs
 
 H_CAM = 1.0
 # 100x100 image, f = 100, stride 10: ray slopes (u + 0.5 - 50)/100 = -0.445, -0.345, ..., 0.455 (10 per axis).
@@ -96,7 +96,7 @@ def test_camera_rotations_match_common_geometry() -> None:
         np.testing.assert_allclose(R[k], T[:3, :3], atol=1e-12)
 
 
-def test_union_cells_matches_painting_each_rectangle() -> None:
+def test_union_runs_match_painting_each_rectangle() -> None:
     rng = np.random.default_rng(3)
     n_groups, h, w = 5, 7, 9
     group = rng.integers(0, n_groups, 40)
@@ -105,10 +105,15 @@ def test_union_cells_matches_painting_each_rectangle() -> None:
     painted = np.zeros((n_groups, h, w), dtype=bool)
     for g, a, b, c, d in zip(group, j0, j1, k0, k1, strict=True):
         painted[g, a : b + 1, c : d + 1] = True
-    g, cell = union_cells(group, k0, k1, j0, j1, n_groups=n_groups, grid_h=h, grid_w=w)
-    got = (g, cell // w, cell % w)
-    for axis_got, axis_want in zip(got, np.nonzero(painted), strict=True):
-        np.testing.assert_array_equal(axis_got, axis_want)
+    start, length = union_runs(group, k0, k1, j0, j1, grid_h=h, grid_w=w)
+    assert np.all(length >= 1) and np.all(start[1:] > start[:-1] + length[:-1] - 1)  # sorted, disjoint
+    assert np.all(start // w == (start + length - 1) // w)  # a run stays in one row
+    np.testing.assert_array_equal(expand_runs(start, length), np.flatnonzero(painted))
+
+
+def test_expand_runs() -> None:
+    np.testing.assert_array_equal(expand_runs(np.array([5, 0, 9]), np.array([2, 1, 3])), [5, 6, 0, 9, 10, 11])
+    assert len(expand_runs(np.zeros(0, np.int64), np.zeros(0, np.int64))) == 0
 
 
 def _brute_force_vis(lo: np.ndarray, hi: np.ndarray, enclosing: np.ndarray, xy: np.ndarray, yaw: np.ndarray,
