@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import open3d as o3d
@@ -146,6 +147,7 @@ class VisibilityModel:
         enclosing_boxes_occlude: bool = False,
         centers: np.ndarray | None = None,
         chunk_rays: int = 1_000_000,
+        threads: int = 2,
     ) -> None:
         self.box_min = np.asarray(box_min, float).reshape(-1, 3)
         self.box_max = np.asarray(box_max, float).reshape(-1, 3)
@@ -155,6 +157,7 @@ class VisibilityModel:
         self.pitch_rad = camera_pitch_rad
         self.max_range_m = max_range_m
         self.chunk_rays = chunk_rays
+        self.threads = max(1, threads)
         s0 = stride_px // 2
         self.us = np.arange(s0, intrinsics.width, stride_px, dtype=float)
         self.vs = np.arange(s0, intrinsics.height, stride_px, dtype=float)
@@ -265,10 +268,30 @@ class VisibilityModel:
         self.last_rays_cast = 0
         if n_c == 0 or self.n_nodes == 0:
             return vis
+        # Candidates in blocks (whole runs of one xy), one a thread: a candidate's row of Vis depends on nothing
+        # else. numpy releases the GIL in its array loops, so the blocks' numpy work runs on both cores; Open3D's
+        # cast holds the GIL (the casts take turns, each on all cores).
+        run_start = np.flatnonzero(np.concatenate([[True], np.any(xy[1:] != xy[:-1], axis=1)]))
+        n_blocks = min(self.threads, len(run_start))
+        cut = run_start[np.minimum(np.searchsorted(run_start, np.arange(1, n_blocks) * n_c / n_blocks),
+                                   len(run_start) - 1)]
+        edges = np.unique(np.concatenate([[0], cut, [n_c]])).astype(int)
+        blocks = [(xy[a:b], yaw[a:b], vis[a:b]) for a, b in itertools.pairwise(edges)]
+        if len(blocks) == 1:
+            self.last_rays_cast = self._compute_block(*blocks[0])
+        else:
+            with ThreadPoolExecutor(len(blocks)) as pool:
+                self.last_rays_cast = sum(pool.map(lambda blk: self._compute_block(*blk), blocks))
+        return vis
+
+    def _compute_block(self, xy: np.ndarray, yaw: np.ndarray, vis: np.ndarray) -> int:
+        """Fill the rows ``vis`` (zeros on entry) for the candidates xy, yaw; returns the number of rays cast."""
+        n_c = len(xy)
+        n_cast = 0
         pc, pn = self._pairs(xy, yaw)
         ok, k0, k1, j0, j1 = self._rectangles(xy, yaw, pc, pn)
         if len(ok) == 0:
-            return vis
+            return 0
         pc = pc[ok]
         # Candidates with some rectangle, numbered 0, 1, ... (their "group"); cells of the union of each one's
         # rectangles as runs along lattice rows, sorted (group, cell).
@@ -299,8 +322,11 @@ class VisibilityModel:
             t32[..., 3] = d0[:, 2]
             t64 = t32.view(np.int64).reshape(-1, 2)
             table = (np.ascontiguousarray(t64[:, 0]), np.ascontiguousarray(t64[:, 1]))
-        key_type = np.int32 if n_c * self.n_nodes < 2**31 else np.int64
-        run_key = cands[run_group].astype(key_type) * key_type(self.n_nodes)  # key = candidate * N_nodes + node
+        # A ray's key: candidate * (N_nodes + 1) + 1 + node, a miss (node -1) in its candidate's slot 0: every ray
+        # keeps its key (no filtering pass); the misses' slots are dropped after counting.
+        stride = self.n_nodes + 1
+        key_type = np.int32 if n_c * stride < 2**31 else np.int64
+        run_key = cands[run_group].astype(key_type) * key_type(stride) + key_type(1)
         # Chunks of whole runs, about chunk_rays rays each (memory).
         cut = np.searchsorted(np.cumsum(run_len), np.arange(self.chunk_rays, n_total, self.chunk_rays))
         bounds = np.unique(np.concatenate([[0], cut, [len(run_len)]]))
@@ -323,15 +349,16 @@ class VisibilityModel:
                 rays[:, 4] = sy * d[:, 0] + cy * d[:, 1]
                 rays[:, 5] = d[:, 2]
             node = self._cast(rays)
-            keys.append((np.repeat(run_key[a:b], length) + node.astype(key_type))[node >= 0])
-            self.last_rays_cast += len(rays)
+            keys.append(np.repeat(run_key[a:b], length) + node.astype(key_type, copy=False))
+            n_cast += len(rays)
         # Vis = hits per (candidate, node) / |R(v)|, written only where there are hits (sorted keys, run lengths).
         key = np.sort(np.concatenate(keys))
-        if len(key):
-            first = np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]]))
-            n_hits = np.diff(np.append(first, len(key)))
-            vis.reshape(-1)[key[first]] = n_hits / self.n_rays
-        return vis
+        first = np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]]))
+        n_hits = np.diff(np.append(first, len(key)))
+        cand, slot = np.divmod(key[first], key_type(stride))
+        hit = slot > 0
+        vis.reshape(-1)[cand[hit] * self.n_nodes + (slot[hit] - 1)] = n_hits[hit] / self.n_rays
+        return n_cast
 
     def _cast(self, rays: np.ndarray) -> np.ndarray:
         """Node index of each ray's first hit (-1 for none), honouring range and the enclosing-box rule."""
