@@ -8,8 +8,9 @@ Two scales:
 Both scales run with the paper's gain (ΔH) and, as ``*_dirichlet``, with the Dirichlet belief's expected epistemic
 gain (ΔI over 30 labels, ``services/planner/ugt.py``).
 Ray rate (``rays``): the large scale's visibility (Vis(v, i) for its ~10,000 candidates against the 500 boxes) timed
-whole and by its ray casts alone, beside a bare Open3D ``RaycastingScene`` holding the same boxes as one mesh and
-casting the same rays in one call. Prints a table and ends with one line of JSON.
+whole (with its default threads, and with one thread, interleaved) and by its ray casts alone, beside a bare Open3D
+``RaycastingScene`` holding the same boxes as one mesh and casting the same rays in one call; its Vis matrix is
+compared exactly with casting every ray of every candidate's lattice. Prints a table and ends with one line of JSON.
 Run: ``.venv/bin/python bench/planner.py [--quick]``.
 """
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import sys
 import time
@@ -155,8 +157,28 @@ class _RecordingVisibility(VisibilityModel):
         return node
 
 
+def full_lattice_vis(model: VisibilityModel, xy: np.ndarray, yaw: np.ndarray, block: int = 500) -> np.ndarray:
+    """The simple reference: every ray of every candidate's lattice cast (no culling), the same float32 rays as
+    the model's (the yaw-0 direction rotated about z in float32), Vis counted by bincount."""
+    d0 = model._ray_yaw0.reshape(-1, 3)
+    vis = np.zeros((len(xy), model.n_nodes), dtype=np.float32)
+    for s in range(0, len(xy), block):
+        c, sn = np.cos(yaw[s : s + block]).astype(np.float32), np.sin(yaw[s : s + block]).astype(np.float32)
+        rays = np.empty((len(c), len(d0), 6), np.float32)
+        rays[..., :2] = xy[s : s + block, None, :].astype(np.float32)
+        rays[..., 2] = np.float32(model.height_m)
+        rays[..., 3] = c[:, None] * d0[:, 0] - sn[:, None] * d0[:, 1]
+        rays[..., 4] = sn[:, None] * d0[:, 0] + c[:, None] * d0[:, 1]
+        rays[..., 5] = d0[:, 2]
+        node = VisibilityModel._cast(model, rays.reshape(-1, 6)).reshape(len(c), len(d0))
+        for k in range(len(c)):
+            vis[s + k] = np.bincount(node[k][node[k] >= 0], minlength=model.n_nodes) / model.n_rays
+    return vis
+
+
 def bench_rays(repeats: int = 3, target_candidates: int = 10_000) -> dict[str, float]:
-    """Rays per second of the planner's visibility and of a bare RaycastingScene on the same rays and boxes."""
+    """Rays per second of the planner's visibility (its default threads, and one thread; interleaved) and of a
+    bare RaycastingScene on the same rays and boxes; the Vis matrix compared exactly with a full-lattice cast."""
     occ, nodes = hall()
     robot = S.robot_description(x_m=1.0, y_m=1.0)
     probe = Mission(PlannerConfig(), mission_id="probe", method="scout", max_steps=1, occupancy=occ, robot=robot,
@@ -166,18 +188,24 @@ def bench_rays(repeats: int = 3, target_candidates: int = 10_000) -> dict[str, f
     headings = np.linspace(-math.pi, math.pi, cfg.geo_headings, endpoint=False)
     cand_xy, cand_yaw = np.repeat(xy, len(headings), axis=0), np.tile(headings, len(xy))
     box_min, box_max = np.array([n.box_min for n in nodes]), np.array([n.box_max for n in nodes])
-    whole, casts, bare = [], [], []
-    model = None
+    kwargs = dict(intrinsics=robot.intrinsics, camera_height_m=robot.camera_height_m,
+                  camera_pitch_rad=robot.camera_pitch_rad, stride_px=cfg.ray_stride_px, max_range_m=robot.max_range_m,
+                  centers=np.array([n.center for n in nodes]))
+    whole, whole_1, casts, bare = [], [], [], []
+    model = vis = None
     for _ in range(repeats):
-        model = _RecordingVisibility(box_min, box_max, intrinsics=robot.intrinsics,
-                                     camera_height_m=robot.camera_height_m, camera_pitch_rad=robot.camera_pitch_rad,
-                                     stride_px=cfg.ray_stride_px, max_range_m=robot.max_range_m,
-                                     centers=np.array([n.center for n in nodes]))
+        default = VisibilityModel(box_min, box_max, **kwargs)  # type: ignore[arg-type]
         t0 = time.perf_counter()
-        model.compute(cand_xy, cand_yaw)
+        vis = default.compute(cand_xy, cand_yaw)
         whole.append(time.perf_counter() - t0)
+        # One thread: its casts are timed alone (with threads, a cast's timer would also count the other's turn).
+        model = _RecordingVisibility(box_min, box_max, threads=1, **kwargs)  # type: ignore[arg-type]
+        t0 = time.perf_counter()
+        vis_1 = model.compute(cand_xy, cand_yaw)
+        whole_1.append(time.perf_counter() - t0)
         casts.append(model.cast_s)
-    assert model is not None
+        assert np.array_equal(vis, vis_1)
+    assert model is not None and vis is not None
     rays = np.concatenate(model.rays).astype(np.float32)
     verts = box_corners(box_min, box_max).reshape(-1, 3).astype(np.float32)
     tris = (_BOX_TRIANGLES[None] + (8 * np.arange(len(nodes), dtype=np.uint32))[:, None, None]).reshape(-1, 3)
@@ -189,32 +217,50 @@ def bench_rays(repeats: int = 3, target_candidates: int = 10_000) -> dict[str, f
         scene.cast_rays(rays_t)["t_hit"].numpy()
         bare.append(time.perf_counter() - t0)
     n = len(rays)
-    out = {"candidates": len(cand_xy), "nodes": len(nodes), "rays": n,
-           "visibility_ms": 1e3 * statistics.median(whole), "casts_ms": 1e3 * statistics.median(casts),
-           "bare_open3d_ms": 1e3 * statistics.median(bare)}
-    out.update(visibility_rays_per_s=n / statistics.median(whole), casts_rays_per_s=n / statistics.median(casts),
-               bare_open3d_rays_per_s=n / statistics.median(bare))
+    out = {"candidates": len(cand_xy), "nodes": len(nodes), "rays": n, "threads": default.threads,
+           "visibility_ms": 1e3 * statistics.median(whole), "visibility_1thread_ms": 1e3 * statistics.median(whole_1),
+           "casts_ms": 1e3 * statistics.median(casts), "bare_open3d_ms": 1e3 * statistics.median(bare)}
+    out.update(visibility_rays_per_s=n / statistics.median(whole), visibility_1thread_rays_per_s=n / statistics.median(
+        whole_1), casts_rays_per_s=n / statistics.median(casts), bare_open3d_rays_per_s=n / statistics.median(bare))
     out["casts_to_bare_ratio"] = out["casts_rays_per_s"] / out["bare_open3d_rays_per_s"]
+    out["vis_equals_full_lattice_cast"] = bool(np.array_equal(vis, full_lattice_vis(model, cand_xy, cand_yaw)))
+    out["load_average_1min"] = os.getloadavg()[0]
     return out
+
+
+def print_rays(rays: dict[str, float]) -> None:
+    print(f"rays: {rays['rays']:.0f} rays for {rays['candidates']} candidates x {rays['nodes']} boxes: visibility "
+          f"{rays['visibility_ms']:.0f} ms ({rays['visibility_rays_per_s'] / 1e6:.1f} M rays/s whole, "
+          f"{rays['threads']} threads; one thread {rays['visibility_1thread_ms']:.0f} ms, "
+          f"{rays['visibility_1thread_rays_per_s'] / 1e6:.1f} M rays/s; "
+          f"{rays['casts_rays_per_s'] / 1e6:.1f} M rays/s in its casts); bare RaycastingScene "
+          f"{rays['bare_open3d_ms']:.0f} ms ({rays['bare_open3d_rays_per_s'] / 1e6:.1f} M rays/s); Vis "
+          f"{'identical to' if rays['vis_equals_full_lattice_cast'] else 'DIFFERS from'} a full-lattice cast; "
+          f"load average {rays['load_average_1min']:.1f}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="fewer decisions")
+    parser.add_argument("--rays-only", action="store_true", help="only the ray rate (``rays``)")
+    parser.add_argument("--repeats", type=int, default=None, help="ray-rate repeats (default 3, --quick 2)")
     args = parser.parse_args()
+    repeats = args.repeats or (2 if args.quick else 3)
+    if args.rays_only:
+        rays = bench_rays(repeats)
+        print_rays(rays)
+        print(json.dumps({"rays": rays}))
+        return
     paper = bench_paper(10 if args.quick else 30)
     paper_d = bench_paper(10 if args.quick else 30, dirichlet=True)
     large = bench_large(3 if args.quick else 7)
     large_d = bench_large(3 if args.quick else 7, dirichlet=True)
-    rays = bench_rays(2 if args.quick else 3)
+    rays = bench_rays(repeats)
     for name, r in (("paper", paper), ("paper_dirichlet", paper_d), ("large", large), ("large_dirichlet", large_d)):
         print(f"{name:15s} decisions={r['decisions']:3.0f} candidates={r['n_candidates']:7.0f} "
               f"rays_cast={r['rays_cast']:9.0f}  median ms: " + "  ".join(f"{k}={r[k]:.1f}" for k in STAGES)
               + f"  (first decision {r['first_decision_ms']:.1f} ms, setup {r['setup_ms']:.0f} ms)")
-    print(f"rays: {rays['rays']:.0f} rays for {rays['candidates']} candidates x {rays['nodes']} boxes: visibility "
-          f"{rays['visibility_ms']:.0f} ms ({rays['visibility_rays_per_s'] / 1e6:.1f} M rays/s whole, "
-          f"{rays['casts_rays_per_s'] / 1e6:.1f} M rays/s in its casts); bare RaycastingScene "
-          f"{rays['bare_open3d_ms']:.0f} ms ({rays['bare_open3d_rays_per_s'] / 1e6:.1f} M rays/s)")
+    print_rays(rays)
     print(json.dumps({"paper": paper, "paper_dirichlet": paper_d, "large": large, "large_dirichlet": large_d,
                       "rays": rays}))
 
