@@ -169,7 +169,11 @@ class VisibilityModel:
         self.ray_cam = d / np.linalg.norm(d, axis=-1, keepdims=True)  # unit directions, camera frame
         # camera_rotations(yaw) = Rz(yaw) · camera_rotations(0): the ray directions at yaw 0, in world axes, need only
         # a rotation about z per candidate (two products a ray instead of a 3x3 product).
-        self._ray_yaw0 = (self.ray_cam @ camera_rotations(np.zeros(1), camera_pitch_rad)[0].T).astype(np.float32)
+        ray_yaw0 = self.ray_cam @ camera_rotations(np.zeros(1), camera_pitch_rad)[0].T
+        self._ray_yaw0 = ray_yaw0.astype(np.float32)
+        # The largest azimuth of a ray from the camera's heading. Not half the horizontal FOV: with the camera
+        # pitched, the rays at the image's lower (or upper) corners point further sideways than its edge rows.
+        self._half_azimuth = float(np.abs(np.arctan2(ray_yaw0[..., 1], ray_yaw0[..., 0])).max())
         self.centers = (0.5 * (self.box_min + self.box_max)) if centers is None else np.asarray(centers, float)
         if self.n_nodes and not enclosing_boxes_occlude:
             self.enclosing = enclosing_mask(self.box_min, self.box_max, self.centers)
@@ -206,10 +210,11 @@ class VisibilityModel:
         if self.max_range_m is not None:
             keep = np.flatnonzero(dist - rad <= self.max_range_m)
             r, n, dxy, dist, rad = r[keep], n[keep], dxy[:, keep], dist[keep], rad[keep]
-        # In the field of view: the angle between the heading and the bearing to the centre is at most half the FOV
-        # plus the box's angular radius, i.e. cos(bearing - yaw) >= cos(width) (a width of pi or more: always).
+        # In the field of view: the angle between the heading and the bearing to the centre is at most the rays'
+        # largest azimuth plus the box's angular radius, i.e. cos(bearing - yaw) >= cos(width) (a width of pi or
+        # more: always).
         half = np.arcsin(np.clip(rad / np.maximum(dist, 1e-9), 0.0, 1.0))
-        width = 0.5 * self.intr.fov_x_rad + half + 1e-6
+        width = self._half_azimuth + half + 1e-6
         inv = 1.0 / np.maximum(dist, 1e-300)
         cos_w = np.where((dist <= rad) | (width >= math.pi), -2.0, np.cos(np.minimum(width, math.pi)) - 1e-12)
         # Expand every (run, node) pair to the run's candidates c = start, start + 1, ...: repeats, not gathers.

@@ -69,6 +69,20 @@ def test_matches_a_brute_force_cast_of_every_ray() -> None:
     assert fast.sum() > 0
 
 
+def test_pitched_camera_sees_past_half_the_horizontal_fov_at_its_lower_corners() -> None:
+    # Pitched down 0.6 rad, the bottom-right corner ray points further sideways than atan(0.455) (the edge column
+    # at the horizon): a small box on that ray, outside half the horizontal FOV, is still seen (by that ray only).
+    vm = model([((0.0, 0.0, 0.0), (0.01, 0.01, 0.01))], camera_pitch_rad=0.6)
+    d = vm._ray_yaw0.reshape(-1, 3).astype(float)
+    corner = int(np.argmin(np.arctan2(d[:, 1], d[:, 0])))  # most to the right (camera x is world -y)
+    azimuth = -math.atan2(d[corner, 1], d[corner, 0])
+    assert azimuth > 0.5 * INTR.fov_x_rad + 0.05
+    p = np.array([0.0, 0.0, H_CAM]) + (H_CAM - 0.3) / -d[corner, 2] * d[corner]  # where it reaches z = 0.3
+    box = (tuple(p - 0.02), tuple(p + 0.02))
+    vis = model([box], camera_pitch_rad=0.6).compute(np.zeros((1, 2)), np.zeros(1))
+    assert vis[0, 0] == pytest.approx(1 / 100)
+
+
 def test_out_of_range_is_not_seen() -> None:
     far = ((5.0, -0.5, H_CAM - 0.5), (5.2, 0.5, H_CAM + 0.5))
     assert model([far], max_range_m=4.0).compute(np.zeros((1, 2)), np.zeros(1))[0, 0] == 0.0
