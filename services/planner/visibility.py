@@ -134,6 +134,8 @@ class _BoxScene:
 class VisibilityModel:
     """Vis(v, i) for many candidate views against the current node boxes (rebuild when the graph changes)."""
 
+    min_block_candidates = 1024  # fewer candidates a thread would cost more in thread start-up than they save
+
     def __init__(
         self,
         box_min: np.ndarray,
@@ -275,9 +277,9 @@ class VisibilityModel:
             return vis
         # Candidates in blocks (whole runs of one xy), one a thread: a candidate's row of Vis depends on nothing
         # else. numpy releases the GIL in its array loops, so the blocks' numpy work runs on both cores; Open3D's
-        # cast holds the GIL (the casts take turns, each on all cores).
+        # cast holds the GIL (the casts take turns, each on all cores). Small sets stay on one thread.
         run_start = np.flatnonzero(np.concatenate([[True], np.any(xy[1:] != xy[:-1], axis=1)]))
-        n_blocks = min(self.threads, len(run_start))
+        n_blocks = max(1, min(self.threads, len(run_start), n_c // self.min_block_candidates))
         cut = run_start[np.minimum(np.searchsorted(run_start, np.arange(1, n_blocks) * n_c / n_blocks),
                                    len(run_start) - 1)]
         edges = np.unique(np.concatenate([[0], cut, [n_c]])).astype(int)

@@ -182,6 +182,7 @@ def test_candidates_sharing_an_xy_match_one_at_a_time_and_a_brute_force_cast() -
     xy = np.concatenate([np.repeat(points, 4, axis=0), rng.uniform(-2.5, 2.5, size=(5, 2))])
     yaw = np.concatenate([np.tile(headings, 6), rng.uniform(-math.pi, math.pi, 5)])
     grouped = vm.compute(xy, yaw)
+    n_cast = vm.last_rays_cast
     assert grouped.sum() > 0
     one_at_a_time = np.concatenate([vm.compute(xy[c : c + 1], yaw[c : c + 1]) for c in range(len(xy))])
     np.testing.assert_array_equal(grouped, one_at_a_time)
@@ -189,3 +190,7 @@ def test_candidates_sharing_an_xy_match_one_at_a_time_and_a_brute_force_cast() -
     np.testing.assert_array_equal(vm.compute(xy[perm], yaw[perm]), grouped[perm])
     brute = _brute_force_vis(lo, hi, vm.enclosing, xy, yaw, vm.ray_cam, 3.0)
     np.testing.assert_allclose(grouped, brute, atol=1e-7)
+    for threads in (2, 3):  # candidates in blocks on threads: the same matrix and the same rays
+        vm.threads, vm.min_block_candidates = threads, 1
+        np.testing.assert_array_equal(vm.compute(xy, yaw), grouped)
+        assert vm.last_rays_cast == n_cast
