@@ -42,6 +42,7 @@ _BOX_TRIANGLES = np.array(
     ],
     dtype=np.uint32,
 )
+_RAY = np.dtype([("o", "<i8"), ("d", "<c16")])  # a ray's six float32: (ox, oy) | (oz, dx, dy, dz)
 _CORNER_BITS = np.array([[(k >> b) & 1 for b in range(3)] for k in range(8)], dtype=bool)  # (8, 3)
 
 
@@ -312,7 +313,8 @@ class VisibilityModel:
         run_cell = run_start - run_group * n_cells
         # A ray's world direction: its yaw-0 direction rotated about z, looked up per (distinct yaw, cell) when that
         # table is smaller than the rays (float32 products either way, as cast). A ray's six float32 are written as
-        # three int64 (ox oy | oz dx | dy dz): native 8-byte gathers, several times faster than moving 12-byte rows.
+        # two native items (``_RAY``: ox oy as one int64, oz dx dy dz as one complex128): numpy's 8- and 16-byte
+        # gathers are several times faster than moving 12- or 24-byte rows.
         uyaw, yaw_idx = np.unique(yaw[cands], return_inverse=True)
         yaw_idx = yaw_idx.astype(run_start.dtype)
         cos_yaw, sin_yaw = np.cos(uyaw).astype(np.float32), np.sin(uyaw).astype(np.float32)
@@ -320,15 +322,14 @@ class VisibilityModel:
         oxy = np.ascontiguousarray(xy[cands], dtype=np.float32).view(np.int64).reshape(-1)  # (ox, oy) per group
         oz = np.float32(self.height_m)
         n_total = int(run_len.sum())
-        table = None  # (oz, dx) and (dy, dz) per (yaw, cell), as int64
+        table = None  # (oz, dx, dy, dz) per (yaw, cell), as complex128
         if len(uyaw) * n_cells <= n_total:
             t32 = np.empty((len(uyaw), n_cells, 4), np.float32)
             t32[..., 0] = oz
             t32[..., 1] = cos_yaw[:, None] * d0[:, 0] - sin_yaw[:, None] * d0[:, 1]
             t32[..., 2] = sin_yaw[:, None] * d0[:, 0] + cos_yaw[:, None] * d0[:, 1]
             t32[..., 3] = d0[:, 2]
-            t64 = t32.view(np.int64).reshape(-1, 2)
-            table = (np.ascontiguousarray(t64[:, 0]), np.ascontiguousarray(t64[:, 1]))
+            table = t32.view(np.complex128).reshape(-1)
         # A ray's key: candidate * (N_nodes + 1) + 1 + node, a miss (node -1) in its candidate's slot 0: every ray
         # keeps its key (no filtering pass); the misses' slots are dropped after counting.
         stride = self.n_nodes + 1
@@ -341,12 +342,10 @@ class VisibilityModel:
         for a, b in itertools.pairwise(bounds):
             length, group = run_len[a:b], run_group[a:b]
             rays = np.empty((int(length.sum()), 6), np.float32)  # Open3D's layout: origin, direction
-            rays64 = rays.view(np.int64)  # (M, 3)
-            rays64[:, 0] = np.repeat(oxy[group], length)
+            ray = rays.view(_RAY).reshape(-1)
+            ray["o"] = np.repeat(oxy[group], length)
             if table is not None:
-                cell_in_table = expand_runs(yaw_idx[group] * n_cells + run_cell[a:b], length)
-                rays64[:, 1] = np.take(table[0], cell_in_table)
-                rays64[:, 2] = np.take(table[1], cell_in_table)
+                ray["d"] = np.take(table, expand_runs(yaw_idx[group] * n_cells + run_cell[a:b], length))
             else:
                 d = d0[expand_runs(run_cell[a:b], length)]
                 yi = np.repeat(yaw_idx[group], length)
@@ -375,6 +374,7 @@ class VisibilityModel:
         if self._scene_enc is not None:
             rest = np.flatnonzero(node < 0)
             if len(rest):
-                # Rows gathered as three int64 each (see ``compute``).
-                node[rest] = self._scene_enc.first_node(np.take(rays.view(np.int64), rest, axis=0).view(np.float32))
+                # Rows gathered as native items (``_RAY``), not as 24-byte rows.
+                node[rest] = self._scene_enc.first_node(np.take(rays.view(_RAY).reshape(-1), rest).view(
+                    np.float32).reshape(-1, 6))
         return node
