@@ -207,13 +207,13 @@ class VisibilityModel:
         r, n = mat["i"].astype(np.int64), mat["j"].astype(np.int64)
         if len(r) == 0:
             return r, n
-        # (x, y) rows of 1-D gathers: cheaper than gathering (P, 2) rows.
-        dxy = self._centers_xy[:, n] - np.ascontiguousarray(xy[start].T)[:, r]
+        # (x, y) rows gathered with np.take (much cheaper than fancy-indexing (P, 2) rows or a last axis).
+        dxy = np.take(self._centers_xy, n, axis=1) - np.take(np.ascontiguousarray(xy[start].T), r, axis=1)
         dist = np.hypot(dxy[0], dxy[1])
         rad = self._radius[n]
         if self.max_range_m is not None:
             keep = np.flatnonzero(dist - rad <= self.max_range_m)
-            r, n, dxy, dist, rad = r[keep], n[keep], dxy[:, keep], dist[keep], rad[keep]
+            r, n, dxy, dist, rad = r[keep], n[keep], np.take(dxy, keep, axis=1), dist[keep], rad[keep]
         # In the field of view: the angle between the heading and the bearing to the centre is at most the rays'
         # largest azimuth plus the box's angular radius, i.e. cos(bearing - yaw) >= cos(width) (a width of pi or
         # more: always).
@@ -221,12 +221,17 @@ class VisibilityModel:
         width = self._half_azimuth + half + 1e-6
         inv = 1.0 / np.maximum(dist, 1e-300)
         cos_w = np.where((dist <= rad) | (width >= math.pi), -2.0, np.cos(np.minimum(width, math.pi)) - 1e-12)
-        # Expand every (run, node) pair to the run's candidates c = start, start + 1, ...: repeats, not gathers.
-        rep = run_len[r]
-        c = expand_runs(start[r], rep)
-        ok = np.repeat(dxy[0] * inv, rep) * np.cos(yaw)[c] + np.repeat(dxy[1] * inv, rep) * np.sin(yaw)[c] >= (
-            np.repeat(cos_w, rep))
-        return c[ok], np.repeat(n, rep)[ok]
+        # Each (run, node) pair against its run's candidates start, start + 1, ..., as a (pair, L) array, L the
+        # longest run (the lattice's headings): per-run tables of cos/sin(yaw), padded and masked, gathered by row.
+        L = int(run_len.max())
+        j = np.arange(L)
+        slot = np.minimum(start[:, None] + j, n_c - 1)  # (run, L) candidate, clamped in the padding
+        cos_tab, sin_tab, valid = np.cos(yaw)[slot], np.sin(yaw)[slot], j < run_len[:, None]
+        ok = ((dxy[0] * inv)[:, None] * np.take(cos_tab, r, axis=0) + (dxy[1] * inv)[:, None] * np.take(
+            sin_tab, r, axis=0) >= cos_w[:, None]) & np.take(valid, r, axis=0)
+        idx = np.flatnonzero(ok)
+        pair, k = np.divmod(idx, L)
+        return start[r[pair]] + k, n[pair]
 
     def _rectangles(self, xy: np.ndarray, yaw: np.ndarray, pc: np.ndarray, pn: np.ndarray) -> tuple[np.ndarray, ...]:
         """Per (candidate, node) pair, the inclusive lattice rectangle [k0, k1] x [j0, j1] (columns, rows) that
@@ -245,9 +250,10 @@ class VisibilityModel:
         # y0 = (-sp, 0, -cp), z0 = (cp, 0, -sp)); corner k takes hi on axis b where bit b of k is set (``box_corners``).
         cos_c, sin_c = np.cos(yaw)[pc], np.sin(yaw)[pc]
         cp, sp = math.cos(self.pitch_rad), math.sin(self.pitch_rad)
-        # Box bounds minus the camera position, (lo, hi) x (x, y, z) x P: one gather along the last axis of the
+        # Box bounds minus the camera position, (lo, hi) x (x, y, z) x P: one np.take along the last axis of the
         # (2, 3, N) bounds (contiguous per axis; much cheaper than gathering (P, 3) rows).
-        d = self._bounds[:, :, pn] - np.stack([xy[:, 0][pc], xy[:, 1][pc], np.full(len(pc), self.height_m)])
+        cam = np.take(np.stack([xy[:, 0], xy[:, 1], np.full(len(xy), self.height_m)]), pc, axis=1)
+        d = np.take(self._bounds, pn, axis=2) - cam
         dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]  # (2, P) each
         xr = (cos_c * dx[:, None] + sin_c * dy[None, :]).reshape(4, 1, -1)  # (x bit, y bit) -> (4, 1, P)
         yr = (cos_c * dy[None, :] - sin_c * dx[:, None]).reshape(4, 1, -1)
