@@ -82,15 +82,16 @@ def union_runs(group: np.ndarray, k0: np.ndarray, k1: np.ndarray, j0: np.ndarray
     the segments, sorted by their first cell, are merged where they overlap (a running maximum of their last cells),
     so the work is per row segment (a few per rectangle), not per cell."""
     it = np.int32 if (int(group.max()) + 1 if len(group) else 0) * grid_h * grid_w < 2**31 else np.int64
-    height = (j1 - j0 + 1).astype(it)
-    seg_rect = np.repeat(np.arange(len(height), dtype=it), height)
-    row = np.arange(len(seg_rect), dtype=it) + np.repeat(j0.astype(it) - (np.cumsum(height, dtype=it) - height),
-                                                           height)
-    first = (group.astype(it)[seg_rect] * it(grid_h) + row) * it(grid_w) + k0.astype(it)[seg_rect]
-    span = (k1 - k0).astype(it)[seg_rect]  # last cell - first cell, < grid_w
-    # Sort by first cell with the span in the low bits of one int64 (one sort, no argsort).
+    height = (j1 - j0 + 1).astype(np.int64)
+    before = np.cumsum(height) - height  # segments of the rectangles before this one
+    # Segment q of a rectangle starts at cell (group * grid_h + j0 + q) * grid_w + k0 and spans k1 - k0 more cells.
+    # Packed as first cell << bits | span in one int64 (one sort, no argsort), segment s = before + q of them all:
+    # a per-rectangle term, repeated, plus s * grid_w << bits.
     bits = int(grid_w).bit_length()
-    packed = np.sort((first.astype(np.int64) << bits) | span)
+    base = (group.astype(np.int64) * grid_h + j0) * grid_w + k0 - before * grid_w
+    packed = np.repeat((base << bits) + (k1 - k0), height) + (np.arange(int(height.sum()), dtype=np.int64) * grid_w
+                                                              << bits)
+    packed.sort()
     first = (packed >> bits).astype(it)
     last = first + (packed & ((1 << bits) - 1)).astype(it)
     reach = np.maximum.accumulate(last)  # the furthest cell covered by this segment or any before it
