@@ -5,14 +5,17 @@ intrinsics); each ray keeps only its first intersected node box (occlusion), and
 |R(v)| rays whose first hit is node i. Boxes are triangle meshes in Open3D's ``RaycastingScene`` (Embree).
 
 Exactness-preserving shortcuts, all vectorised (no per-ray Python loop):
-- a (candidate, node) pair is skipped when the node's box is out of range or outside the horizontal field of view;
+- a (candidate, node) pair is skipped when the node's box is out of range or outside the horizontal field of view
+  (bounded by the rays' largest azimuth, which a pitched camera's corner rays push past half the horizontal FOV);
 - of a candidate's lattice of rays, only those inside the image rectangle that bounds some surviving box's
   projected corners are cast (``union_runs``: the union of those rectangles as runs of cells along lattice rows): a
   ray outside every such rectangle cannot hit any box. |R(v)| still counts the whole lattice.
 - a ray's world direction is its direction at yaw 0 rotated about z (cameras differ only by yaw and position),
   tabulated per distinct yaw when there are few (the lattice's headings);
 - candidates in runs sharing one xy (one lattice point, several headings) share one range query;
-- Vis is written only where some ray hit (sorted hit keys), not through a dense count array.
+- Vis is written only where some ray hit (sorted hit keys), not through a dense count array;
+- candidates are split into blocks on threads (a row of Vis depends on its candidate only; numpy releases the GIL).
+The Vis matrix equals casting every ray of every candidate (``bench/planner.py`` checks it on its 10,920 views).
 Deviation (``enclosing_boxes_occlude=False``, the default): a box that contains another node's centre (a shelf
 around its objects) does not occlude; it is visible through rays that hit no other box. The paper's rule
 (every box occludes) is ``enclosing_boxes_occlude=True``.
