@@ -8,7 +8,7 @@ Two scales:
 Both scales run with the paper's gain (ΔH) and, as ``*_dirichlet``, with the Dirichlet belief's expected epistemic
 gain (ΔI over 30 labels, ``services/planner/ugt.py``).
 Ray rate (``rays``): the large scale's visibility (Vis(v, i) for its ~10,000 candidates against the 500 boxes) timed
-whole (with its default one thread, and with two threads, interleaved) and by its ray casts alone, beside a bare Open3D
+whole (with one and with two threads, interleaved) and by its ray casts alone, beside a bare Open3D
 ``RaycastingScene`` holding the same boxes as one mesh and casting the same rays in one call; its Vis matrix is
 compared exactly with casting every ray of every candidate's lattice. Prints a table and ends with one line of JSON.
 Run: ``.venv/bin/python bench/planner.py [--quick]``.
@@ -35,7 +35,7 @@ from services.planner import synthetic as S
 from services.planner.config import PlannerConfig
 from services.planner.mission import Mission
 from services.planner.ugt import lattice_positions, nodes_from_graph
-from services.planner.visibility import _BOX_TRIANGLES, VisibilityModel, box_corners
+from services.planner.visibility import _BOX_TRIANGLES, DEFAULT_THREADS, VisibilityModel, box_corners
 
 STAGES = ("travel", "candidates", "visibility", "scoring", "total")
 
@@ -177,7 +177,7 @@ def full_lattice_vis(model: VisibilityModel, xy: np.ndarray, yaw: np.ndarray, bl
 
 
 def bench_rays(repeats: int = 3, target_candidates: int = 10_000) -> dict[str, float]:
-    """Rays per second of the planner's visibility (its default threads, and two threads; interleaved) and of a
+    """Rays per second of the planner's visibility (one and two threads, interleaved) and of a
     bare RaycastingScene on the same rays and boxes; the Vis matrix compared exactly with a full-lattice cast."""
     occ, nodes = hall()
     robot = S.robot_description(x_m=1.0, y_m=1.0)
@@ -191,22 +191,21 @@ def bench_rays(repeats: int = 3, target_candidates: int = 10_000) -> dict[str, f
     kwargs = dict(intrinsics=robot.intrinsics, camera_height_m=robot.camera_height_m,
                   camera_pitch_rad=robot.camera_pitch_rad, stride_px=cfg.ray_stride_px, max_range_m=robot.max_range_m,
                   centers=np.array([n.center for n in nodes]))
-    whole, whole_2, casts, bare = [], [], [], []
+    whole: dict[int, list[float]] = {1: [], 2: []}  # by threads
+    casts, bare = [], []
     model = vis = None
     for _ in range(repeats):
-        default = VisibilityModel(box_min, box_max, **kwargs)  # type: ignore[arg-type]
-        t0 = time.perf_counter()
-        vis = default.compute(cand_xy, cand_yaw)
-        whole.append(time.perf_counter() - t0)
-        two = VisibilityModel(box_min, box_max, threads=2, **kwargs)  # type: ignore[arg-type]
-        t0 = time.perf_counter()
-        vis_2 = two.compute(cand_xy, cand_yaw)
-        whole_2.append(time.perf_counter() - t0)
+        for threads in (1, 2):
+            m = VisibilityModel(box_min, box_max, threads=threads, **kwargs)  # type: ignore[arg-type]
+            t0 = time.perf_counter()
+            v = m.compute(cand_xy, cand_yaw)
+            whole[threads].append(time.perf_counter() - t0)
+            assert vis is None or np.array_equal(v, vis)
+            vis = v
         # One thread: its casts are timed alone (with threads, a cast's timer would also count the other's turn).
         model = _RecordingVisibility(box_min, box_max, threads=1, **kwargs)  # type: ignore[arg-type]
         model.compute(cand_xy, cand_yaw)
         casts.append(model.cast_s)
-        assert np.array_equal(vis, vis_2)
     assert model is not None and vis is not None
     rays = np.concatenate(model.rays).astype(np.float32)
     verts = box_corners(box_min, box_max).reshape(-1, 3).astype(np.float32)
@@ -219,11 +218,15 @@ def bench_rays(repeats: int = 3, target_candidates: int = 10_000) -> dict[str, f
         scene.cast_rays(rays_t)["t_hit"].numpy()
         bare.append(time.perf_counter() - t0)
     n = len(rays)
-    out = {"candidates": len(cand_xy), "nodes": len(nodes), "rays": n, "threads": default.threads,
-           "visibility_ms": 1e3 * statistics.median(whole), "visibility_2threads_ms": 1e3 * statistics.median(whole_2),
-           "casts_ms": 1e3 * statistics.median(casts), "bare_open3d_ms": 1e3 * statistics.median(bare)}
-    out.update(visibility_rays_per_s=n / statistics.median(whole), visibility_2threads_rays_per_s=n / statistics.median(
-        whole_2), casts_rays_per_s=n / statistics.median(casts), bare_open3d_rays_per_s=n / statistics.median(bare))
+    default = DEFAULT_THREADS
+    med = {t: statistics.median(w) for t, w in whole.items()}
+    out = {"candidates": len(cand_xy), "nodes": len(nodes), "rays": n, "threads": default,
+           "visibility_ms": 1e3 * med[default], "visibility_1thread_ms": 1e3 * med[1],
+           "visibility_2threads_ms": 1e3 * med[2], "casts_ms": 1e3 * statistics.median(casts),
+           "bare_open3d_ms": 1e3 * statistics.median(bare)}
+    out.update(visibility_rays_per_s=n / med[default], visibility_1thread_rays_per_s=n / med[1],
+               visibility_2threads_rays_per_s=n / med[2], casts_rays_per_s=n / statistics.median(casts),
+               bare_open3d_rays_per_s=n / statistics.median(bare))
     out["casts_to_bare_ratio"] = out["casts_rays_per_s"] / out["bare_open3d_rays_per_s"]
     out["vis_equals_full_lattice_cast"] = bool(np.array_equal(vis, full_lattice_vis(model, cand_xy, cand_yaw)))
     out["load_average_1min"] = os.getloadavg()[0]
@@ -233,7 +236,8 @@ def bench_rays(repeats: int = 3, target_candidates: int = 10_000) -> dict[str, f
 def print_rays(rays: dict[str, float]) -> None:
     print(f"rays: {rays['rays']:.0f} rays for {rays['candidates']} candidates x {rays['nodes']} boxes: visibility "
           f"{rays['visibility_ms']:.0f} ms ({rays['visibility_rays_per_s'] / 1e6:.1f} M rays/s whole, "
-          f"{rays['threads']} thread(s); 2 threads {rays['visibility_2threads_ms']:.0f} ms, "
+          f"{rays['threads']} threads; one thread {rays['visibility_1thread_ms']:.0f} ms, "
+          f"{rays['visibility_1thread_rays_per_s'] / 1e6:.1f} M rays/s, two {rays['visibility_2threads_ms']:.0f} ms, "
           f"{rays['visibility_2threads_rays_per_s'] / 1e6:.1f} M rays/s; "
           f"{rays['casts_rays_per_s'] / 1e6:.1f} M rays/s in its casts); bare RaycastingScene "
           f"{rays['bare_open3d_ms']:.0f} ms ({rays['bare_open3d_rays_per_s'] / 1e6:.1f} M rays/s); Vis "

@@ -14,7 +14,7 @@ Exactness-preserving shortcuts, all vectorised (no per-ray Python loop):
   tabulated per distinct yaw when there are few (the lattice's headings);
 - candidates in runs sharing one xy (one lattice point, several headings) share one range query;
 - Vis is written only where some ray hit (sorted hit keys), not through a dense count array;
-- optionally, candidates split into blocks on threads (a row of Vis depends on its candidate only).
+- candidates split into blocks on threads (a row of Vis depends on its candidate only).
 The Vis matrix equals casting every ray of every candidate (``bench/planner.py`` checks it on its 10,920 views).
 Deviation (``enclosing_boxes_occlude=False``, the default): a box that contains another node's centre (a shelf
 around its objects) does not occlude; it is visible through rays that hit no other box. The paper's rule
@@ -45,6 +45,7 @@ _BOX_TRIANGLES = np.array(
     ],
     dtype=np.uint32,
 )
+DEFAULT_THREADS = 2  # VisibilityModel's threads (see ``compute``)
 _PAIR_CHUNK = 16384  # (candidate, node) pairs projected at a time
 _RAY = np.dtype([("o", "<i8"), ("d", "<c16")])  # a ray's six float32: (ox, oy) | (oz, dx, dy, dz)
 _CORNER_BITS = np.array([[(k >> b) & 1 for b in range(3)] for k in range(8)], dtype=bool)  # (8, 3)
@@ -155,7 +156,7 @@ class VisibilityModel:
         enclosing_boxes_occlude: bool = False,
         centers: np.ndarray | None = None,
         chunk_rays: int = 1_000_000,
-        threads: int = 1,
+        threads: int = DEFAULT_THREADS,
     ) -> None:
         self.box_min = np.asarray(box_min, float).reshape(-1, 3)
         self.box_max = np.asarray(box_max, float).reshape(-1, 3)
@@ -297,10 +298,10 @@ class VisibilityModel:
         self.last_rays_cast = 0
         if n_c == 0 or self.n_nodes == 0:
             return vis
-        # With threads > 1, candidates in blocks (whole runs of one xy), one a thread: a candidate's row of Vis
-        # depends on nothing else. numpy releases the GIL in its array loops, so the blocks' numpy work can run on
-        # both cores; Open3D's cast holds the GIL (the casts take turns, each on all cores). Default one thread: on
-        # the shared 2-core machine two were 5% slower in the median (docs/planner.md). Small sets stay on one.
+        # Candidates in blocks (whole runs of one xy), one a thread: a candidate's row of Vis depends on nothing
+        # else. numpy releases the GIL in its array loops, so the blocks' numpy work runs on both cores; Open3D's
+        # cast holds the GIL (the casts take turns, each on all cores). Two threads: 10% faster with both cores
+        # free, 5% slower with both busy with other jobs (docs/planner.md). Small sets stay on one thread.
         run_start = np.flatnonzero(np.concatenate([[True], np.any(xy[1:] != xy[:-1], axis=1)]))
         n_blocks = max(1, min(self.threads, len(run_start), n_c // self.min_block_candidates))
         cut = run_start[np.minimum(np.searchsorted(run_start, np.arange(1, n_blocks) * n_c / n_blocks),
