@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.geometry import PinholeIntrinsics, camera_pose
-from services.planner.visibility import VisibilityModel, camera_rotations, enclosing_mask, union_cells
+from services.planner.visibility import VisibilityModel, camera_rotations, enclosing_mask, expand_runs, union_runs
 
 H_CAM = 1.0
 # 100x100 image, f = 100, stride 10: ray slopes (u + 0.5 - 50)/100 = -0.445, -0.345, ..., 0.455 (10 per axis).
@@ -69,6 +69,20 @@ def test_matches_a_brute_force_cast_of_every_ray() -> None:
     assert fast.sum() > 0
 
 
+def test_pitched_camera_sees_past_half_the_horizontal_fov_at_its_lower_corners() -> None:
+    # Pitched down 0.6 rad, the bottom-right corner ray points further sideways than atan(0.455) (the edge column
+    # at the horizon): a small box on that ray, outside half the horizontal FOV, is still seen (by that ray only).
+    vm = model([((0.0, 0.0, 0.0), (0.01, 0.01, 0.01))], camera_pitch_rad=0.6)
+    d = vm._ray_yaw0.reshape(-1, 3).astype(float)
+    corner = int(np.argmin(np.arctan2(d[:, 1], d[:, 0])))  # most to the right (camera x is world -y)
+    azimuth = -math.atan2(d[corner, 1], d[corner, 0])
+    assert azimuth > 0.5 * INTR.fov_x_rad + 0.05
+    p = np.array([0.0, 0.0, H_CAM]) + (H_CAM - 0.3) / -d[corner, 2] * d[corner]  # where it reaches z = 0.3
+    box = (tuple(p - 0.02), tuple(p + 0.02))
+    vis = model([box], camera_pitch_rad=0.6).compute(np.zeros((1, 2)), np.zeros(1))
+    assert vis[0, 0] == pytest.approx(1 / 100)
+
+
 def test_out_of_range_is_not_seen() -> None:
     far = ((5.0, -0.5, H_CAM - 0.5), (5.2, 0.5, H_CAM + 0.5))
     assert model([far], max_range_m=4.0).compute(np.zeros((1, 2)), np.zeros(1))[0, 0] == 0.0
@@ -96,7 +110,7 @@ def test_camera_rotations_match_common_geometry() -> None:
         np.testing.assert_allclose(R[k], T[:3, :3], atol=1e-12)
 
 
-def test_union_cells_matches_painting_each_rectangle() -> None:
+def test_union_runs_match_painting_each_rectangle() -> None:
     rng = np.random.default_rng(3)
     n_groups, h, w = 5, 7, 9
     group = rng.integers(0, n_groups, 40)
@@ -105,10 +119,15 @@ def test_union_cells_matches_painting_each_rectangle() -> None:
     painted = np.zeros((n_groups, h, w), dtype=bool)
     for g, a, b, c, d in zip(group, j0, j1, k0, k1, strict=True):
         painted[g, a : b + 1, c : d + 1] = True
-    g, cell = union_cells(group, k0, k1, j0, j1, n_groups=n_groups, grid_h=h, grid_w=w)
-    got = (g, cell // w, cell % w)
-    for axis_got, axis_want in zip(got, np.nonzero(painted), strict=True):
-        np.testing.assert_array_equal(axis_got, axis_want)
+    start, length = union_runs(group, k0, k1, j0, j1, grid_h=h, grid_w=w)
+    assert np.all(length >= 1) and np.all(start[1:] > start[:-1] + length[:-1] - 1)  # sorted, disjoint
+    assert np.all(start // w == (start + length - 1) // w)  # a run stays in one row
+    np.testing.assert_array_equal(expand_runs(start, length), np.flatnonzero(painted))
+
+
+def test_expand_runs() -> None:
+    np.testing.assert_array_equal(expand_runs(np.array([5, 0, 9]), np.array([2, 1, 3])), [5, 6, 0, 9, 10, 11])
+    assert len(expand_runs(np.zeros(0, np.int64), np.zeros(0, np.int64))) == 0
 
 
 def _brute_force_vis(lo: np.ndarray, hi: np.ndarray, enclosing: np.ndarray, xy: np.ndarray, yaw: np.ndarray,
@@ -163,6 +182,7 @@ def test_candidates_sharing_an_xy_match_one_at_a_time_and_a_brute_force_cast() -
     xy = np.concatenate([np.repeat(points, 4, axis=0), rng.uniform(-2.5, 2.5, size=(5, 2))])
     yaw = np.concatenate([np.tile(headings, 6), rng.uniform(-math.pi, math.pi, 5)])
     grouped = vm.compute(xy, yaw)
+    n_cast = vm.last_rays_cast
     assert grouped.sum() > 0
     one_at_a_time = np.concatenate([vm.compute(xy[c : c + 1], yaw[c : c + 1]) for c in range(len(xy))])
     np.testing.assert_array_equal(grouped, one_at_a_time)
@@ -170,3 +190,7 @@ def test_candidates_sharing_an_xy_match_one_at_a_time_and_a_brute_force_cast() -
     np.testing.assert_array_equal(vm.compute(xy[perm], yaw[perm]), grouped[perm])
     brute = _brute_force_vis(lo, hi, vm.enclosing, xy, yaw, vm.ray_cam, 3.0)
     np.testing.assert_allclose(grouped, brute, atol=1e-7)
+    for threads in (2, 3):  # candidates in blocks on threads: the same matrix and the same rays
+        vm.threads, vm.min_block_candidates = threads, 1
+        np.testing.assert_array_equal(vm.compute(xy, yaw), grouped)
+        assert vm.last_rays_cast == n_cast
