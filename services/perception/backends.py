@@ -23,16 +23,24 @@ DEFAULT_FUSION_WEIGHT = {"embedded": 0.75, "openvocab": 0.5, "simulated": 0.5}
 #: simulated: 26.67 on 2,300 instances of the first 10 train scenes x 20 views (`bench/perception.py
 #: --calibrate`, docs/data/calibrate_train.txt). openvocab uses the CLIP model's own logit scale instead.
 DEFAULT_TAU = {"embedded": 9.70, "simulated": 26.67}
+#: embedded's faster recipes have their own projection, b and tau (fitted the same way on the same frames;
+#: docs/data/fit_embedded_train_no_ssd.txt, ..._fast.txt), keyed by (ssd_expert_weight, fusion_weight_crop): with
+#: ``tau`` unset, choosing the recipe's two settings is enough. Any other recipe gets DEFAULT_TAU["embedded"].
+EMBEDDED_RECIPE_TAU = {(0.5, 0.75): 9.70, (0.0, 0.75): 10.05, (0.0, 1.0): 8.74}
 
 
 def resolve_tau(cfg: PerceptionConfig, *, model_logit_scale: float | None = None) -> float:
-    """The tau in use: the configured one, else the backend's default (openvocab: the model's logit scale)."""
+    """The tau in use: the configured one, else the backend's default (embedded: its recipe's, openvocab: the
+    model's logit scale)."""
     if cfg.tau is not None:
         return float(cfg.tau)
     if cfg.backend == "openvocab":
         if model_logit_scale is None or not model_logit_scale > 0:
             raise ValueError("openvocab needs the embedder's logit scale (or an explicit tau)")
         return float(model_logit_scale)
+    if cfg.backend == "embedded":
+        w = cfg.fusion_weight_crop if cfg.fusion_weight_crop is not None else DEFAULT_FUSION_WEIGHT["embedded"]
+        return EMBEDDED_RECIPE_TAU.get((float(cfg.ssd_expert_weight), float(w)), DEFAULT_TAU["embedded"])
     return DEFAULT_TAU[cfg.backend]
 
 
