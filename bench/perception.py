@@ -27,7 +27,7 @@ import math
 import os
 import sys
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -476,6 +476,7 @@ def eval_frames(args: argparse.Namespace) -> dict:
     overrides = parse_overrides(args.set)
     c: dict = defaultdict(int)
     absorbed: dict[str, int] = defaultdict(int)
+    absorbed_from: dict[str, Counter[str]] = defaultdict(Counter)
     ms: list[float] = []
     collected: dict[str, list] = defaultdict(list)
     for si, (meta, frames) in enumerate(cached_scenes(args.eval_frames)):
@@ -529,6 +530,7 @@ def eval_frames(args: argparse.Namespace) -> dict:
                 c[f"{pre}_correct"] += int(got == want)
                 if kind == "object" and got != want:
                     absorbed[got] += 1
+                    absorbed_from[got][want] += 1
         if args.collect:
             collected["vocab"].append(vocab)
             collected["meta_vocab"].append(meta["vocabulary"])
@@ -541,7 +543,9 @@ def eval_frames(args: argparse.Namespace) -> dict:
            "top1_furniture": c["furniture_label_correct"] / max(1, c["furniture_label_total"]),
            "furniture": c["furniture_label_total"], "precision": c["pred_matched"] / max(1, c["pred"]),
            "predictions": c["pred"], "max_error_share": hubs[0][1] / errors if hubs else 0.0,
-           "hubs": [(k, v, round(v / errors, 3)) for k, v in hubs[:5]], "median_ms": float(np.median(ms)),
+           "hubs": [(k, v, round(v / errors, 3)) for k, v in hubs[:5]],
+           # which true labels each hub took: a look-alike pair (can <- canister) is not a sink (everything <- it)
+           "hub_sources": {k: absorbed_from[k].most_common(3) for k, _ in hubs[:3]}, "median_ms": float(np.median(ms)),
            "n_frames": len(ms), "detection": summary(det)}
     print_summary(res["detection"])
     if args.collect:
