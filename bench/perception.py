@@ -507,6 +507,9 @@ def eval_frames(args: argparse.Namespace) -> dict:
                     probs, per = p.embedder.last_probs  # type: ignore[attr-defined]
                     collected["p1"].append(probs[per * i].astype(np.float16))
                     collected["p2"].append(probs[per * i + per - 1].astype(np.float16))
+                    # the support points' metric extent (5-95% per world axis): what bench/extent_probe.py tests
+                    lo, hi = np.percentile(o.points, [5.0, 95.0], axis=0)
+                    collected["ext"].append(np.maximum(hi - lo, 1e-3).astype(np.float32))
                     ssd = p.embedder.last_ssd  # type: ignore[attr-defined]
                     if ssd is not None:
                         collected["ssd"].append(ssd[i])
@@ -573,7 +576,8 @@ def fit_embedded(args: argparse.Namespace) -> None:
     F = np.array(col["f"], np.float32)
     if args.save_collected:
         np.savez_compressed(args.save_collected, f=F, p1=np.array(col["p1"]), p2=np.array(col["p2"]),
-                            ssd=np.array(col["ssd"], np.float32),
+                            ssd=np.array(col["ssd"], np.float32), ext=np.array(col["ext"], np.float32),
+                            meta_vocab=np.array(json.dumps(col["meta_vocab"])),
                             y=np.array(col["y"]), obj=np.array(col["obj"]), scene=np.array(col["scene"]),
                             vocab=np.array(json.dumps(col["vocab"])))
     y, scene = np.array(col["y"]), np.array(col["scene"])
@@ -798,7 +802,8 @@ def main() -> None:
         col = res.pop("_collected", None)
         if col is not None:
             np.savez_compressed(args.save_collected, f=np.array(col["f"], np.float32), p1=np.array(col["p1"]),
-                                ssd=np.array(col["ssd"], np.float32),
+                                ext=np.array(col["ext"], np.float32), ssd=np.array(col["ssd"], np.float32),
+                                meta_vocab=np.array(json.dumps(col["meta_vocab"])),
                                 p2=np.array(col["p2"]), y=np.array(col["y"]), obj=np.array(col["obj"]),
                                 scene=np.array(col["scene"]), vocab=np.array(json.dumps(col["vocab"])))
         line = json.dumps(res)
