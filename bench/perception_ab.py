@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import pickle
 import struct
 import subprocess
 import sys
@@ -48,7 +47,9 @@ def load_frames(folder: str, views: int) -> list[tuple[dict, list]]:
 
 
 def worker(folder: str, views: int, overrides: dict, fd: int) -> None:
-    """Serve frames: read "scene frame" lines on stdin, write length-prefixed pickles of the outputs to ``fd``."""
+    """Serve frames: read "scene frame" lines on stdin, write each frame's ``Observations`` (the bus's encoding,
+    after its length and times) to ``fd``."""
+    from common.messages import encode
     from services.perception.backends import build_perceiver
     from services.perception.config import PerceptionConfig
     from services.perception.text import MiniLMEncoder
@@ -68,11 +69,8 @@ def worker(folder: str, views: int, overrides: dict, fd: int) -> None:
         t0, c0 = time.perf_counter(), time.process_time()
         obs = p.process(frames[fi])  # type: ignore[attr-defined]
         ms, cpu_ms = 1000 * (time.perf_counter() - t0), 1000 * (time.process_time() - c0)
-        res = {"ms": ms, "cpu_ms": cpu_ms,
-               "obs": [{"bbox": o.bbox_xyxy, "mask": o.mask, "label": o.label, "view_quality": o.view_quality,
-                        **{k: getattr(o, k) for k in FIELDS}} for o in obs.observations]}
-        blob = pickle.dumps(res, protocol=pickle.HIGHEST_PROTOCOL)
-        out.write(struct.pack("<Q", len(blob)) + blob)
+        blob = encode(obs)  # the bus's own codec (no pickle), which both checkouts share (schema 2)
+        out.write(struct.pack("<Qdd", len(blob), ms, cpu_ms) + blob)
         out.flush()
 
 
@@ -91,14 +89,20 @@ def start(tree: str, args: argparse.Namespace, sets: list[str]) -> subprocess.Po
 
 def ask(proc: subprocess.Popen, si: int, fi: int) -> dict:
     """One frame's outputs from a worker."""
+    from common.messages import Observations, decode
+
     assert proc.stdin is not None
     proc.stdin.write(f"{si} {fi}\n")
     proc.stdin.flush()
     pipe = proc.result_pipe  # type: ignore[attr-defined]
-    head = pipe.read(8)
-    if len(head) < 8:
+    head = pipe.read(struct.calcsize("<Qdd"))
+    if len(head) < struct.calcsize("<Qdd"):
         raise SystemExit(f"worker {proc.args} ended (rc {proc.wait()})")
-    return pickle.loads(pipe.read(struct.unpack("<Q", head)[0]))
+    n, ms, cpu_ms = struct.unpack("<Qdd", head)
+    obs = decode(Observations, pipe.read(n))
+    return {"ms": ms, "cpu_ms": cpu_ms,
+            "obs": [{"bbox": o.bbox_xyxy, "mask": o.mask, "label": o.label, "view_quality": o.view_quality,
+                     **{k: getattr(o, k) for k in FIELDS}} for o in obs.observations]}
 
 
 def compare(a: list[dict], b: list[dict], diff: dict) -> bool:
