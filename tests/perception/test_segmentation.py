@@ -110,13 +110,19 @@ def test_top_board_height_is_the_highest_pile_above_the_support_planes() -> None
     assert top_board_height(h, above=0.85) is None
 
 
+def _wall_points(*, x_m: float, y_m: tuple[float, float], z_m: tuple[float, float], h: int, w: int) -> np.ndarray:
+    """Point map of the plane x = x_m seen face on: columns span y_m, rows z_m (top row first)."""
+    P = np.zeros((h, w, 3), np.float32)
+    P[..., 0] = x_m
+    P[..., 1] = np.linspace(*y_m, w, dtype=np.float32)[None, :]
+    P[..., 2] = np.linspace(*z_m, h, dtype=np.float32)[:, None]
+    return P
+
+
 def test_coplanar_panel_takes_a_piece_of_the_structures_own_back_panel_only() -> None:
     # point map of a back panel x = 2.4 m (rows: z 0.9 down to 0.1 m, columns: y -0.6..0.6 m)
     h, w = 80, 120
-    P = np.zeros((h, w, 3), np.float32)
-    P[..., 0] = 2.4
-    P[..., 1] = np.linspace(-0.6, 0.6, w, dtype=np.float32)[None, :]
-    P[..., 2] = np.linspace(0.9, 0.1, h, dtype=np.float32)[:, None]
+    P = _wall_points(x_m=2.4, y_m=(-0.6, 0.6), z_m=(0.9, 0.1), h=h, w=w)
     structure = np.zeros((h, w), bool)
     structure[50:, :] = True  # the lower compartment's panel is the structure's already
     piece = np.zeros((h, w), bool)
@@ -133,10 +139,7 @@ def test_a_wall_piece_at_the_floor_with_mixed_normals_is_a_wall_fragment_with_th
     # a wall x = 3 m (columns: y -1.5..1.5 m, rows: z 2 m down to 0) whose bottom rows bend into the floor, so a
     # piece there has mixed normals; the rest of the wall is seen
     h, w = 60, 90
-    P = np.zeros((h, w, 3), np.float32)
-    P[..., 0] = 3.0
-    P[..., 1] = np.linspace(-1.5, 1.5, w, dtype=np.float32)[None, :]
-    P[..., 2] = np.linspace(2.0, 0.0, h, dtype=np.float32)[:, None]
+    P = _wall_points(x_m=3.0, y_m=(-1.5, 1.5), z_m=(2.0, 0.0), h=h, w=w)
     P[-1, :, 0] = 2.9  # the last row is floor, 10 cm nearer: the normals of the row above are mixed
     piece = np.zeros((h, w), bool)
     piece[55:59, 40:52] = True  # 4 rows at the floor, 2 of them with mixed normals
