@@ -4,9 +4,10 @@ the look-alike cylinders (can / canister / mug) that absorb a quarter of the tes
 Offline, on proposals collected by ``bench/perception.py --eval-frames FRAMES --save-collected OUT.npz --set
 prior_adjust=false --set learned_projection=false`` (each row: both crops' ImageNet probabilities, the SSD scores,
 ConSE's f, the support points' 5-95% extent per world axis, the true label). The projection is refitted on TRAIN
-rows with the default recipe's chosen lam 3 / beta 0.75 and the extent appended as one-hot log-size bins (height,
-smaller and larger horizontal extent), scaled by each ``--scales`` value (0 = today's inputs); top-1 and the largest
-hub are reported on the TEST rows, without b (both sides alike). Not in the backend yet: a probe, not a fit.
+rows with the former default recipe's lam 3 / beta 0.75 and the extent appended as the projection's size rows
+(``projection.size_features``), scaled by each ``--scales`` value (0 = no size rows); top-1 and the largest hub are
+reported on the TEST rows, without b (both sides alike). A probe on test, not a fit: the backend's size scale is
+chosen on train with lam and beta (``bench/projection_fit.py``).
 
     python bench/extent_probe.py --train TRAIN.npz --test TEST.npz [--scales 0,0.1,0.2,0.4]
 """
@@ -25,25 +26,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.perception.backends import build_perceiver
 from services.perception.config import PerceptionConfig
-from services.perception.projection import TextProjection, conse_prior_map, fit_ridge, projection_inputs
+from services.perception.projection import (
+    TextProjection,
+    conse_prior_map,
+    fit_ridge,
+    projection_inputs,
+    size_features,
+)
 from services.perception.text import MiniLMEncoder
 
-#: Bin edges of log extent (metres): shelf objects span ~3 cm to ~0.7 m.
-SIZE_EDGES_M = (0.03, 0.05, 0.07, 0.1, 0.14, 0.2, 0.3, 0.45, 0.7)
-LAM, BLEND = 3.0, 0.75  # the default recipe's choice (docs/data/fit_embedded_train.txt)
-
-
-def size_features(extent_m: np.ndarray, *, scale: float) -> np.ndarray:
-    """One-hot log-size bins of (height, smaller, larger horizontal extent), times ``scale``: (n, 3 x 10)."""
-    edges = np.log(np.array(SIZE_EDGES_M))
-    e = np.log(np.maximum(extent_m, 1e-3))
-    horizontal = np.sort(e[:, :2], axis=1)
-    out = []
-    for v in (e[:, 2], horizontal[:, 0], horizontal[:, 1]):
-        onehot = np.zeros((len(v), len(edges) + 1), np.float32)
-        onehot[np.arange(len(v)), np.digitize(v, edges)] = 1.0
-        out.append(onehot)
-    return scale * np.hstack(out)
+LAM, BLEND = 3.0, 0.75  # the default recipe's choice before size rows (docs/data/fit_embedded_train.txt at f881781)
 
 
 def load(path: str) -> dict:

@@ -40,6 +40,7 @@ from services.perception.calibration import calibration_report, fit_temperature
 from services.perception.config import PerceptionConfig
 from services.perception.core import Proposal, crop_pair, in_frame_belief
 from services.perception.embedded import ConSEEmbedder
+from services.perception.projection import support_extent
 from services.perception.simulated import SimulatedSensor, box_hull_pixels
 from services.perception.text import MiniLMEncoder
 from services.sim.scenario import load_scenario
@@ -507,9 +508,8 @@ def eval_frames(args: argparse.Namespace) -> dict:
                     probs, per = p.embedder.last_probs  # type: ignore[attr-defined]
                     collected["p1"].append(probs[per * i].astype(np.float16))
                     collected["p2"].append(probs[per * i + per - 1].astype(np.float16))
-                    # the support points' metric extent (5-95% per world axis): what bench/extent_probe.py tests
-                    lo, hi = np.percentile(o.points, [5.0, 95.0], axis=0)
-                    collected["ext"].append(np.maximum(hi - lo, 1e-3).astype(np.float32))
+                    # the support points' metric extent (5-95% per world axis): the projection's size rows
+                    collected["ext"].append(support_extent(o.points))
                     ssd = p.embedder.last_ssd  # type: ignore[attr-defined]
                     if ssd is not None:
                         collected["ssd"].append(ssd[i])
@@ -597,12 +597,14 @@ def fit_embedded(args: argparse.Namespace) -> None:
         cmd = f"bench/perception.py --fit-embedded {args.fit_embedded} " + " ".join(
             f"--set {s}" for s in parse_overrides_raw(args))
         proj, F, table = fit_projection(X=X, F_conse=F, y=y, is_object=np.array(col["obj"]), scene=scene,
-                                        vocabularies=col["meta_vocab"], embedder=base, command=cmd.strip())
+                                        vocabularies=col["meta_vocab"], embedder=base, command=cmd.strip(),
+                                        extent_m=np.array(col["ext"], np.float32))
         for r in table:
-            print(f"projection lam {r['lam']} blend {r['blend']}: top-1 on left-out labels {r['unseen_top1']:.3f}, "
-                  f"on fitted labels {r['seen_top1']:.3f}, H {r['H']:.3f}")
-        projection_report = {"lam": proj.lam, "blend": proj.blend, "key": proj.key, "selection": table}
-        print(f"projection chosen: lam {proj.lam:g}, blend {proj.blend:g}")
+            print(f"projection size {r.get('size_scale')} lam {r['lam']} blend {r['blend']}: top-1 on left-out "
+                  f"labels {r['unseen_top1']:.3f}, on fitted labels {r['seen_top1']:.3f}, H {r['H']:.3f}")
+        projection_report = {"lam": proj.lam, "blend": proj.blend, "size_scale": proj.size_scale, "key": proj.key,
+                             "selection": table}
+        print(f"projection chosen: lam {proj.lam:g}, blend {proj.blend:g}, size scale {proj.size_scale:g}")
         if not args.dry_run:
             save_projection(proj)
             projection_report["written"] = str(PROJECTION_PATH)

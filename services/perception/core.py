@@ -337,7 +337,7 @@ class Perceiver:
         if kept:
             quality = [view_quality(k[1].mask, frame.depth) for k in kept]
             if pending is not None:
-                f_vis = l2_normalize(pending.finish([k[0] for k in kept]))
+                f_vis = l2_normalize(pending.finish([k[0] for k in kept], points=[k[2] for k in kept]))
             else:
                 f_vis = l2_normalize(self.embedder.embed_instances(
                     frame, [k[1] for k in kept], fusion_weight_crop=p.fusion_weight_crop, labels=self.labels))

@@ -16,8 +16,10 @@ Prior adjustment (Saerens et al., Neural Computation 2002), replacing the former
   --fit-embedded``), so b is computed at start-up for any vocabulary and tau; the core publishes it as
   ``Vocabulary.label_log_prior``. f_vis and e_c stay plain unit vectors of the centred MiniLM space (D = 384).
 Learned projection (``projection.py``, DeViSE-style, default on): f = normalize(x W) + beta normalize(f_ConSE)
-  with x the crops' top-T probabilities and the SSD scores, W a ridge fit on the TRAINING scenes towards ConSE's
-  own map (``assets/embedded_projection.npz``, one entry per recipe); used only with the recipe it was fitted for.
+  with x the crops' top-T probabilities, the SSD scores and (``size_scale`` > 0) size bins of the proposal's
+  support points, which the core hands to ``finish`` once it has denoised them, W a ridge fit on the TRAINING
+  scenes towards ConSE's own map (``assets/embedded_projection.npz``, one entry per recipe); used only with the
+  recipe it was fitted for.
 Crops: the box crop with ``crop_margin`` context, and the masked crop (the mask's box, non-mask pixels filled with
   the box's mean colour with ``crop_fill="mean"``, black with "zero"); both are square-padded with the same fill
   and resized to the classifier's 280 x 280. The int8 EfficientNet-Lite3 has a fixed batch of 1, so it is invoked
@@ -65,7 +67,7 @@ from .embedded_assets import (  # noqa: F401
     save_label_prior,
     texts_key,
 )
-from .projection import TextProjection, projection_inputs
+from .projection import TextProjection, projection_inputs, support_extent
 
 # the segmentation lived here; its names stay importable from this module
 from .segmentation import (  # noqa: F401
@@ -305,11 +307,12 @@ class ConSEEmbedder:
         return crop, masked, fill
 
     def embed_instances(self, frame: Frame, proposals: list[Proposal], *, fusion_weight_crop: float,
-                        labels: Sequence[str]) -> np.ndarray:
+                        labels: Sequence[str], points: Sequence[np.ndarray] | None = None) -> np.ndarray:
         """f_vis = normalize(w f(crop) + (1 - w) f(masked crop)) per proposal (one crop skipped at w = 0 or 1),
-        fused with the SSD expert and projected as configured: ``start_instances`` then ``finish`` on all."""
+        fused with the SSD expert and projected as configured: ``start_instances`` then ``finish`` on all
+        (``points``: each proposal's support points in the world frame; needed by a projection with size rows)."""
         pending = self.start_instances(frame, proposals, fusion_weight_crop=fusion_weight_crop, labels=labels)
-        return pending.finish(range(len(proposals)))
+        return pending.finish(range(len(proposals)), points=points)
 
     def start_instances(self, frame: Frame, proposals: list[Proposal], *, fusion_weight_crop: float,
                         labels: Sequence[str]) -> PendingInstances:
@@ -336,8 +339,15 @@ class ConSEEmbedder:
                                    lambda it, i: self._classify(self._prepare(imgs[i], fills[i]), it), run_ssd)
         return PendingInstances(self, pending, box_crops, w)
 
-    def finish_instances(self, probs: np.ndarray, ssd_scores: np.ndarray | None, w: float) -> np.ndarray:
-        """f_vis of proposals from their crops' probabilities (box crop first) and SSD scores (rows in order)."""
+    @property
+    def needs_points(self) -> bool:
+        """Whether f_vis depends on the support points (the projection in use has size rows)."""
+        return self.projection is not None and self.projection.size_scale > 0
+
+    def finish_instances(self, probs: np.ndarray, ssd_scores: np.ndarray | None, w: float, *,
+                         extents_m: np.ndarray | None = None) -> np.ndarray:
+        """f_vis of proposals from their crops' probabilities (box crop first), SSD scores and support-point
+        extents (``projection.support_extent``; used by a projection with size rows), rows in order."""
         n = len(ssd_scores) if ssd_scores is not None else len(probs) // (int(w > 0) + int(w < 1))
         per = int(w > 0) + int(w < 1)
         raw = np.zeros((n, self.encoder.dim), dtype=np.float32)
@@ -351,7 +361,8 @@ class ConSEEmbedder:
         self.last_conse = raw
         if self.projection is not None and len(raw) and w == self.fusion_weight_crop:
             x = projection_inputs(probs[0::per] if w > 0 else None, probs[per - 1::per] if w < 1 else None,
-                                  ssd_scores if self.ssd_weight > 0 else None, top_k=self.top_k)
+                                  ssd_scores if self.ssd_weight > 0 else None, top_k=self.top_k,
+                                  extent_m=extents_m, size_scale=self.projection.size_scale)
             raw = self.projection.apply(x, raw)
         self.last_inputs = raw
         self.last_probs = (probs, per)  # the crops' probabilities (box crop first), for the benchmarks
@@ -377,11 +388,14 @@ class PendingInstances:
                  box_crops: list[tuple[np.ndarray, np.ndarray | None]], w: float) -> None:
         self.embedder, self.pending, self.box_crops, self.w = embedder, pending, box_crops, w
 
-    def finish(self, keep: Iterable[int]) -> np.ndarray:
-        """(len(keep), D) f_vis of the proposals ``keep`` (indices in start order); waits for the workers. The SSD
-        mosaics group proposals four by four, so when a proposal was dropped the SSD pass is redone on the kept
-        ones' crops (as the serial path, which ran it after the drop)."""
+    def finish(self, keep: Iterable[int], *, points: Sequence[np.ndarray] | None = None) -> np.ndarray:
+        """(len(keep), D) f_vis of the proposals ``keep`` (indices in start order), ``points`` their denoised
+        support points (world frame, one array per kept proposal; a projection with size rows needs them); waits
+        for the workers. The SSD mosaics group proposals four by four, so when a proposal was dropped the SSD pass
+        is redone on the kept ones' crops (as the serial path, which ran it after the drop)."""
         keep = list(keep)
+        if points is not None and len(points) != len(keep):
+            raise ValueError(f"{len(points)} support point sets for {len(keep)} kept proposals")
         probs, ssd_scores = self.pending.result()
         per = int(self.w > 0) + int(self.w < 1)
         e = self.embedder
@@ -389,4 +403,5 @@ class PendingInstances:
             probs = probs[[per * i + j for i in keep for j in range(per)]].reshape(-1, probs.shape[1])
             if e.ssd is not None:
                 ssd_scores = e.ssd.scores([padded(*self.box_crops[i]) for i in keep])
-        return e.finish_instances(probs, ssd_scores, self.w)
+        extents = np.array([support_extent(p) for p in points]).reshape(-1, 3) if points is not None else None
+        return e.finish_instances(probs, ssd_scores, self.w, extents_m=extents)

@@ -17,6 +17,13 @@ log-linear fusion of the two experts, the learned one and the zero-shot ConSE on
 f_vis = normalize(f) stays a unit vector of the text space, so the graph's q = softmax(tau cos(f_vis, e_c) + b_c)
 is unchanged and any free-text label still works. lam and beta are chosen on the training scenes by the harmonic
 mean of top-1 on labels left out of the fit and on labels in it (``bench/perception.py --fit-embedded``).
+
+Size (``size_scale`` > 0): the classifiers see a crop without scale, so look-alike cylinders (can, canister, mug)
+absorb each other's views. The support points give each proposal's metric extent, so x also holds one-hot
+log-size bins of its height and its smaller and larger horizontal extent (5-95% of the denoised points per world
+axis), times ``size_scale`` (chosen with lam and beta by the same criterion; W0 is 0 on those rows, so the size
+rows only carry what the fit learnt). A size row learnt for fitted labels can pull objects of unseen labels
+towards them: the left-out-label half of the criterion is what measures that.
 """
 
 from __future__ import annotations
@@ -48,15 +55,49 @@ def top_k_renormalised(p: np.ndarray, k: int) -> np.ndarray:
     return out / np.where(s > 0, s, 1.0)
 
 
+#: Bin edges of log extent (metres): shelf objects span ~3 cm to ~0.7 m (10 bins per size).
+SIZE_EDGES_M = (0.03, 0.05, 0.07, 0.1, 0.14, 0.2, 0.3, 0.45, 0.7)
+SIZE_FEATURES = 3 * (len(SIZE_EDGES_M) + 1)
+
+
+def support_extent(points_world: np.ndarray) -> np.ndarray:
+    """(3,) extent in metres of a proposal's support points per world axis (x, y, z), 5-95% (a stray point does
+    not count); at least 1 mm."""
+    pts = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        raise ValueError("no support points to measure")
+    lo, hi = np.percentile(pts, [5.0, 95.0], axis=0)
+    return np.maximum(hi - lo, 1e-3).astype(np.float32)
+
+
+def size_features(extent_m: np.ndarray, *, scale: float) -> np.ndarray:
+    """(n, SIZE_FEATURES): one-hot log-size bins of (height, smaller, larger horizontal extent), times ``scale``
+    (the horizontal pair sorted, so a turned object keeps its features)."""
+    e = np.log(np.maximum(np.atleast_2d(np.asarray(extent_m, dtype=np.float64)), 1e-3))
+    if e.shape[1] != 3:
+        raise ValueError(f"extents must be (n, 3) metres per world axis, got shape {e.shape}")
+    edges = np.log(np.array(SIZE_EDGES_M))
+    horizontal = np.sort(e[:, :2], axis=1)
+    out = np.zeros((len(e), SIZE_FEATURES), np.float32)
+    for part, v in enumerate((e[:, 2], horizontal[:, 0], horizontal[:, 1])):
+        out[np.arange(len(v)), part * (len(edges) + 1) + np.digitize(v, edges)] = scale
+    return out
+
+
 def projection_inputs(p_crop: np.ndarray | None, p_masked: np.ndarray | None, ssd_scores: np.ndarray | None, *,
-                      top_k: int) -> np.ndarray:
-    """x per proposal: [top-k renormalised probabilities of the box crop, of the masked crop, SSD class scores],
-    each part only when the recipe computes it (None: left out)."""
+                      top_k: int, extent_m: np.ndarray | None = None, size_scale: float = 0.0) -> np.ndarray:
+    """x per proposal: [top-k renormalised probabilities of the box crop, of the masked crop, SSD class scores,
+    size bins], each part only when the recipe computes it (None: left out; size bins when ``size_scale`` > 0,
+    from ``extent_m``, (n, 3) as ``support_extent`` gives it)."""
     parts = [top_k_renormalised(p, top_k) for p in (p_crop, p_masked) if p is not None]
     if ssd_scores is not None:
         parts.append(np.atleast_2d(np.asarray(ssd_scores, dtype=np.float32)))
     if not parts:
         raise ValueError("a projection needs at least one input")
+    if size_scale > 0:
+        if extent_m is None:
+            raise ValueError("this projection takes the proposals' size: pass their support points' extents")
+        parts.append(size_features(extent_m, scale=size_scale))
     return np.concatenate(parts, axis=1)
 
 
@@ -93,18 +134,25 @@ class TextProjection:
     lam: float
     base_recipe: str
     command: str = ""
+    #: weight of the size bins in x (0: no size rows; see the module doc)
+    size_scale: float = 0.0
 
     def __post_init__(self) -> None:
         if self.W.ndim != 2 or not np.all(np.isfinite(self.W)):
             raise ValueError(f"W must be a finite 2-D array, got shape {self.W.shape}")
         if self.blend < 0:
             raise ValueError(f"blend must be >= 0, got {self.blend}")
+        if self.size_scale < 0:
+            raise ValueError(f"size_scale must be >= 0, got {self.size_scale}")
 
     @property
     def key(self) -> str:
-        """First 8 hex digits of sha256 over W and the blend: part of the recipe, so a refit invalidates b."""
+        """First 8 hex digits of sha256 over W, the blend and the size scale: part of the recipe, so a refit
+        invalidates b."""
         h = hashlib.sha256(np.ascontiguousarray(self.W, dtype=np.float32).tobytes())
         h.update(f"{self.blend:.6g}".encode())
+        if self.size_scale > 0:  # (projections without size rows keep the keys they were stored under)
+            h.update(f"size{self.size_scale:.6g}".encode())
         return h.hexdigest()[:8]
 
     def apply(self, X: np.ndarray, f_conse: np.ndarray) -> np.ndarray:
@@ -124,13 +172,14 @@ class TextProjection:
 def load_projections(path: Path = PROJECTION_PATH) -> dict[str, TextProjection]:
     """base recipe -> its stored projection (one entry per recipe ``--fit-embedded`` was run for); {} when none."""
     return {r: TextProjection(W=e["W"].astype(np.float32), blend=float(e["blend"]), lam=float(e["lam"]), base_recipe=r,
-                              command=str(e["command"]))
+                              command=str(e["command"]), size_scale=float(e.get("size_scale", 0.0)))
             for r, e in read_entries(path, "base_recipe").items()}
 
 
 def save_projection(proj: TextProjection, path: Path = PROJECTION_PATH) -> None:
     """Store (or replace) the projection of ``proj.base_recipe``, keeping the other recipes' (float32, no pickle)."""
     entries = read_entries(path, "base_recipe")
-    entries[proj.base_recipe] = {"W": proj.W.astype(np.float32), "blend": np.float64(proj.blend),
-                                 "lam": np.float64(proj.lam), "command": np.array(proj.command)}
+    entries[proj.base_recipe] = {"W": proj.W.astype(np.float32), "blend": np.array(proj.blend, np.float64),
+                                 "lam": np.array(proj.lam, np.float64), "command": np.array(proj.command),
+                                 "size_scale": np.array(proj.size_scale, np.float64)}
     write_entries(path, "base_recipe", entries)

@@ -236,14 +236,16 @@ class _StartingEmbedder(_BiasedEmbedder):
     def __init__(self) -> None:
         self.started: list = []
         self.kept: list[int] = []
+        self.points: list = []
 
     def start_instances(self, frame, proposals, *, fusion_weight_crop, labels):  # type: ignore[no-untyped-def]
         self.started = list(proposals)
         outer = self
 
         class _Pending:
-            def finish(self, keep):  # type: ignore[no-untyped-def]
+            def finish(self, keep, *, points):  # type: ignore[no-untyped-def]
                 outer.kept = list(keep)
+                outer.points = list(points)
                 return outer.embed_instances(frame, [outer.started[i] for i in outer.kept],
                                              fusion_weight_crop=fusion_weight_crop, labels=labels)
 
@@ -261,6 +263,9 @@ def test_perceiver_starts_the_embedder_before_denoising_and_keeps_only_denoised_
     obs = Perceiver(backend="embedded", labels=["a", "b"], detector=prop, segmenter=prop, embedder=emb,
                     params=params).process(frame).observations
     assert obs and len(emb.started) == len(obs) and emb.kept == list(range(len(obs)))
+    # the denoised support points reach finish (a projection with size rows measures them), one set per kept one
+    assert len(emb.points) == len(obs)
+    assert all(np.array_equal(p, o.points) for p, o in zip(emb.points, obs, strict=True))
     # a support-point minimum only the largest instance meets: all are started, one is kept and observed
     sizes = [int(p.mask.sum()) for p in emb.started]
     big = int(np.argmax(sizes))

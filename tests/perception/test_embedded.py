@@ -357,6 +357,33 @@ def test_a_learned_projection_is_used_only_for_the_recipe_it_was_fitted_for(enco
     assert np.allclose(f3 @ lamp, 1.0, atol=1e-5)
 
 
+def test_a_projection_with_size_rows_names_objects_by_their_support_points(encoder) -> None:  # type: ignore[no-untyped-def]
+    """Size rows only (image rows 0, blend 0): a proposal is named by the size bin of its height, so two
+    instances that differ only in height get different labels, and without support points it refuses."""
+    from services.perception.projection import SIZE_EDGES_M, TextProjection, size_features
+
+    base = ConSEEmbedder(encoder=encoder, ssd=None, ssd_weight=0.0, prior_adjust=False, fusion_weight_crop=1.0)
+    lamp, mug = base.embed_text(["lamp", "mug"])
+    W = np.zeros((len(base.class_names) + 30, base.dim), np.float32)
+    W[len(base.class_names):] = mug  # every size bin says mug ...
+    W[len(base.class_names) + len(SIZE_EDGES_M) + 1 - 4:len(base.class_names) + len(SIZE_EDGES_M) + 1] = 5 * lamp
+    proj = TextProjection(W=W, blend=0.0, lam=1.0, base_recipe=base.base_recipe, size_scale=0.5)  # ... tall: lamp
+    e = ConSEEmbedder(encoder=encoder, ssd=None, ssd_weight=0.0, prior_adjust=False, fusion_weight_crop=1.0,
+                      projections={base.base_recipe: proj})
+    assert e.needs_points and f"-proj{proj.key}" in e.recipe
+    frame, _ = synthetic_frame(width=320, height=240)
+    props = DepthProposer(min_mask_pixels=60, max_instance_extent_m=0.9, max_depth_m=8.0,
+                          propose_structures=False).detect(frame, [])[:2]
+    short = np.random.default_rng(0).uniform([0, 0, 0], [0.06, 0.06, 0.1], size=(200, 3))
+    tall = short * [1.0, 1.0, 5.0]  # 0.5 m tall: among the 4 largest height bins
+    assert size_features(np.array([[0.06, 0.06, 0.45]]), scale=1.0)[0, 6:10].sum() == 1.0
+    f = e.embed_instances(frame, props, fusion_weight_crop=1.0, labels=["lamp", "mug"], points=[short, tall])
+    E = np.stack([lamp, mug])
+    assert np.argmax(f @ E.T, axis=1).tolist() == [1, 0]
+    with pytest.raises(ValueError, match="size"):
+        e.embed_instances(frame, props, fusion_weight_crop=1.0, labels=["lamp", "mug"])
+
+
 def test_worker_threads_give_the_serial_paths_f_vis_bit_for_bit(encoder) -> None:  # type: ignore[no-untyped-def]
     """Two worker threads (one single-threaded interpreter each, the SSD pass on one of them, workers.py) give
     exactly the serial path's crop probabilities, SSD scores and f_vis, also when the core drops a proposal after

@@ -12,6 +12,8 @@ from services.perception.projection import (
     load_projections,
     projection_inputs,
     save_projection,
+    size_features,
+    support_extent,
     top_k_renormalised,
 )
 
@@ -78,6 +80,33 @@ def test_projections_are_stored_per_recipe_and_the_key_changes_with_the_fit(tmp_
     assert np.array_equal(got.W, proj.W) and got.key == proj.key
     assert (got.blend, got.lam, got.base_recipe, got.command) == (0.75, 3.0, "r", "cmd")
     assert TextProjection(W=proj.W, blend=1.0, lam=3.0, base_recipe="r").key != proj.key
+    sized = TextProjection(W=proj.W, blend=0.75, lam=3.0, base_recipe="r", size_scale=0.2)
+    assert sized.key != proj.key  # a size scale is part of the recipe
+    save_projection(sized, path)
+    assert load_projections(path)["r"].size_scale == 0.2
     assert load_projections(tmp_path / "missing.npz") == {}
     with pytest.raises(ValueError, match="features"):
         proj.apply(np.zeros((1, 5)), np.zeros((1, 3)))
+
+
+def test_support_extent_ignores_a_stray_point_and_size_bins_ignore_a_turn() -> None:
+    rng = np.random.default_rng(0)
+    can = rng.uniform([0, 0, 0], [0.066, 0.066, 0.12], size=(400, 3))  # 6.6 cm wide, 12 cm tall
+    ext = support_extent(np.vstack([can, [[3.0, 3.0, 3.0]]]))
+    assert np.allclose(ext, [0.06, 0.06, 0.108], atol=0.006)  # 5-95%: 90% of each side; the stray point ignored
+    box = np.array([[0.2, 0.05, 0.3]])
+    f = size_features(box, scale=0.5)
+    assert f.shape == (1, 30) and f.sum() == 1.5 and set(np.unique(f)) == {0.0, 0.5}
+    assert np.array_equal(size_features(box[:, [1, 0, 2]], scale=0.5), f)  # turned 90 degrees: same bins
+    assert not np.array_equal(size_features(np.array([[0.2, 0.05, 0.1]]), scale=0.5), f)  # shorter: other bin
+    with pytest.raises(ValueError, match="no support points"):
+        support_extent(np.zeros((0, 3)))
+
+
+def test_inputs_append_size_bins_only_for_a_sized_projection() -> None:
+    p = np.eye(3)[[0]]
+    assert projection_inputs(p, None, None, top_k=1, extent_m=np.array([[0.1, 0.1, 0.1]])).shape == (1, 3)
+    x = projection_inputs(p, None, None, top_k=1, extent_m=np.array([[0.1, 0.1, 0.1]]), size_scale=0.2)
+    assert x.shape == (1, 33) and x[0, 3:].sum() == pytest.approx(0.6)
+    with pytest.raises(ValueError, match="size"):
+        projection_inputs(p, None, None, top_k=1, size_scale=0.2)
