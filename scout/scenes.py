@@ -22,9 +22,9 @@ def write_scene(data: dict, out_dir: Path) -> Path:
     return path
 
 
-def write_suite(suite: str, out_dir: Path, *, size: int = generate.SUITE_SIZE) -> list[Path]:
+def write_suite(suite: str, out_dir: Path, *, size: int = generate.SUITE_SIZE, size_jitter: float = 0.0) -> list[Path]:
     """Generate a named suite into ``out_dir`` (deterministic: the same files every time)."""
-    return [write_scene(data, out_dir) for data in generate.suite(suite, size=size)]
+    return [write_scene(data, out_dir) for data in generate.suite(suite, size=size, size_jitter=size_jitter)]
 
 
 def resolve_scenes(spec: str, *, scenes_dir: Path, suite_size: int = generate.SUITE_SIZE) -> list[str]:
@@ -56,6 +56,8 @@ def main(argv: list[str]) -> int:
     g.add_argument("--size", type=int, default=generate.SUITE_SIZE, help="scenes in the suite")
     g.add_argument("--family", choices=generate.FAMILIES + generate.LARGE_FAMILIES)
     g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--size-jitter", type=float, default=0.0, metavar="J",
+                   help="scale every object by its own factor in [1-J, 1+J] (0: one size per kind, as the suites)")
     g.add_argument("--out", required=True, help="folder for the YAML files")
     v = sub.add_parser("validate", help="load and check scene files (exit 2 on the first bad one)")
     v.add_argument("paths", nargs="+")
@@ -64,8 +66,10 @@ def main(argv: list[str]) -> int:
         if args.cmd == "generate":
             if bool(args.suite) == bool(args.family):
                 p.error("give either --suite or --family (with --seed)")
-            paths = (write_suite(args.suite, Path(args.out), size=args.size) if args.suite
-                     else [write_scene(generate.generate_scene(family=args.family, seed=args.seed), Path(args.out))])
+            paths = (write_suite(args.suite, Path(args.out), size=args.size, size_jitter=args.size_jitter)
+                     if args.suite else
+                     [write_scene(generate.generate_scene(family=args.family, seed=args.seed,
+                                                          size_jitter=args.size_jitter), Path(args.out))])
             for path in paths:
                 print(path)
         else:

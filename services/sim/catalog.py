@@ -35,6 +35,21 @@ class Model:
     ceilings_m: tuple[float | None, ...] = ()
 
 
+def scaled(model: Model, scale: float) -> Model:
+    """``model`` scaled by ``scale`` about its frame's origin (the base centre), heights and areas with it; the
+    normals and the texture stay (an object ``scale`` other than 1 in a scene file)."""
+    if scale <= 0:
+        raise ValueError(f"scale must be positive, got {scale}")
+    m = model.mesh
+    mesh = Mesh(v=[v * scale for v in m.v], vt=list(m.vt), vn=list(m.vn), f=list(m.f), _n=m._n)
+    rect = None if model.support_rect_m is None else tuple(c * scale for c in model.support_rect_m)
+    return Model(mesh=mesh, atlas=model.atlas, support_tops_m=tuple(z * scale for z in model.support_tops_m),
+                 container_floor_m=None if model.container_floor_m is None else model.container_floor_m * scale,
+                 container_rim_m=None if model.container_rim_m is None else model.container_rim_m * scale,
+                 support_rect_m=rect,  # type: ignore[arg-type]
+                 ceilings_m=tuple(None if c is None else c * scale for c in model.ceilings_m))
+
+
 def _color(params: dict[str, Any], key: str, default: tuple[int, int, int]) -> tuple[int, int, int]:
     value = params.get(key, default)
     return tuple(int(c) for c in value)  # type: ignore[return-value]

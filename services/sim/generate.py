@@ -51,11 +51,11 @@ def _extent(kind: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
     return tuple(V.min(axis=0)), tuple(V.max(axis=0))
 
 
-def footprint(kind: str, *, roll_deg: float = 0.0, pitch_deg: float = 0.0, yaw_deg: float = 0.0
-              ) -> tuple[np.ndarray, np.ndarray, float]:
+def footprint(kind: str, *, roll_deg: float = 0.0, pitch_deg: float = 0.0, yaw_deg: float = 0.0,
+              scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
     """(lo, hi) of an object's footprint in its support's frame (depth, lateral) around its anchor, and its height,
-    by the placement rule of ``layout``."""
-    lo, hi = (np.array(v) for v in _extent(kind))
+    by the placement rule of ``layout`` (``scale``: the object's size factor)."""
+    lo, hi = (scale * np.array(v) for v in _extent(kind))
     R = layout.rot_rpy(math.radians(roll_deg), math.radians(pitch_deg), math.radians(yaw_deg))
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) @ R.T
     rel = corners - R @ np.array([0.0, 0.0, hi[2] / 2.0])
@@ -65,9 +65,13 @@ def footprint(kind: str, *, roll_deg: float = 0.0, pitch_deg: float = 0.0, yaw_d
 class _Scene:
     """A scene under construction: furniture, objects and the ids that name them."""
 
-    def __init__(self, rng: np.random.Generator, *, size_m: tuple[float, float]) -> None:
+    def __init__(self, rng: np.random.Generator, *, size_m: tuple[float, float], size_jitter: float = 0.0,
+                 size_rng: np.random.Generator | None = None) -> None:
         self.rng = rng
         self.size_m = size_m
+        # object sizes come from their own stream, so that without jitter a scene is what it always was
+        self.size_jitter = size_jitter
+        self.size_rng = size_rng or np.random.default_rng(0)
         self.furniture: list[dict[str, Any]] = []
         self.objects: list[dict[str, Any]] = []
         self.walls: list[dict[str, Any]] = []
@@ -80,6 +84,12 @@ class _Scene:
     def color(self) -> list[int]:
         return [int(c) for c in self.rng.integers(20, 236, size=3)]
 
+    def size_factor(self) -> float:
+        """An object's size factor, uniform in 1 +- size_jitter (1 without jitter)."""
+        if self.size_jitter <= 0:
+            return 1.0
+        return round(float(self.size_rng.uniform(1.0 - self.size_jitter, 1.0 + self.size_jitter)), 3)
+
     def add_furniture(self, kind: str, label: str, x: float, y: float, yaw_deg: float, **params: Any) -> str:
         name = self.name(kind)
         self.furniture.append({"name": name, "kind": kind, "label": label,
@@ -88,13 +98,15 @@ class _Scene:
         return name
 
     def add_object(self, kind: str, support: str, level: int, lateral: float, depth: float, *, yaw_deg: float = 0.0,
-                   roll_deg: float = 0.0, pitch_deg: float = 0.0) -> None:
+                   roll_deg: float = 0.0, pitch_deg: float = 0.0, scale: float = 1.0) -> None:
         o: dict[str, Any] = {"name": self.name(kind), "kind": kind, "label": LABELS[kind], "support": support,
                              "level": level, "offset_m": [round(float(lateral), 3), round(float(depth), 3)],
                              "params": {"color": self.color()}}
         for key, v in (("yaw_deg", yaw_deg), ("roll_deg", roll_deg), ("pitch_deg", pitch_deg)):
             if v:
                 o[key] = float(v)
+        if scale != 1.0:
+            o["scale"] = scale
         self.objects.append(o)
 
     def add_part(self, kind: str, whole: str, lateral: float, z: float, **params: Any) -> None:
@@ -114,22 +126,24 @@ class _Scene:
                 pose = dict(zip(("roll_deg", "pitch_deg"), LYING[kind], strict=True))
             elif self.rng.random() < 0.3:
                 pose = {"yaw_deg": float(self.rng.choice([90.0, -90.0, 30.0, -30.0]))}
-            lo, hi, h = footprint(kind, **pose)
+            s = self.size_factor()
+            lo, hi, h = footprint(kind, **pose, scale=s)
             if h > max_height_m - 0.02 or hi[0] - lo[0] > depth_m[1] - depth_m[0]:
                 continue
             lateral = y - lo[1]
             if lateral + hi[1] > lateral_m[1] - 0.01:
                 break
             front = depth_m[1] - 0.02 - hi[0]
-            self.add_object(kind, support, level, lateral, front, **pose)
+            self.add_object(kind, support, level, lateral, front, **pose, scale=s)
             behind_room = (front + lo[0]) - depth_m[0]
-            hideable = [k for k in SMALL if footprint(k)[2] <= h + 0.02]
+            s_small = self.size_factor()
+            hideable = [k for k in SMALL if footprint(k, scale=s_small)[2] <= h + 0.02]
             if self.rng.random() < hide_p and behind_room > 0.05 and hideable:
                 small = str(self.rng.choice(hideable))
-                slo, shi, sh = footprint(small)
+                slo, shi, sh = footprint(small, scale=s_small)
                 back = front + lo[0] - 0.01 - shi[0]
                 if sh < max_height_m - 0.02 and back + slo[0] > depth_m[0] + 0.005:
-                    self.add_object(small, support, level, lateral, back)
+                    self.add_object(small, support, level, lateral, back, scale=s_small)
             y = lateral + hi[1] + float(self.rng.uniform(0.02, 0.10))
 
     def shelf(self, x: float, y: float, yaw_deg: float, *, levels: list[float], width_m: float,
@@ -249,10 +263,11 @@ ROOM_M = {"single_shelf": (5.0, 4.0), "corner_pantry": (5.0, 4.5), "table_room":
           "two_rooms": (7.0, 4.0), "cluttered_shelf": (5.0, 4.0), "apartment": (14.0, 5.0)}
 
 
-def _draft(family: str, seed: int, attempt: int, name: str) -> dict[str, Any]:
+def _draft(family: str, seed: int, attempt: int, name: str, size_jitter: float = 0.0) -> dict[str, Any]:
     rng = np.random.default_rng([zlib.crc32(family.encode()), seed, attempt])
     size = ROOM_M[family]
-    sc = _Scene(rng, size_m=size)
+    sc = _Scene(rng, size_m=size, size_jitter=size_jitter,
+                size_rng=np.random.default_rng([zlib.crc32(family.encode()), seed, attempt, 1]))
     BUILDERS[family](sc)
     labels = sorted({f["label"] for f in sc.furniture} | {o["label"] for o in sc.objects})
     extra = [str(d) for d in rng.choice(DISTRACTORS, size=6, replace=False)]
@@ -262,20 +277,28 @@ def _draft(family: str, seed: int, attempt: int, name: str) -> dict[str, Any]:
     if sc.walls:
         room["walls"] = sc.walls
     return {
-        "name": name, "description": f"generated: family {family}, seed {seed}", "room": room,
+        "name": name,
+        "description": f"generated: family {family}, seed {seed}"
+                       + (f", object sizes x U[{1 - size_jitter:g}, {1 + size_jitter:g}]" if size_jitter > 0 else ""),
+        "room": room,
         "robot": {"footprint_radius_m": 0.25, "start": {"x_m": round(start_x, 2), "y_m": -0.6, "yaw_deg": 90.0}},
         "furniture": sc.furniture, "objects": sc.objects, "vocabulary": labels + [d for d in extra if d not in labels],
     }
 
 
-def generate_scene(*, family: str, seed: int, name: str = "", max_attempts: int = 50) -> dict[str, Any]:
-    """A valid scene mapping (as a scene file holds it) of ``family`` from ``seed``; deterministic."""
+def generate_scene(*, family: str, seed: int, name: str = "", max_attempts: int = 50,
+                   size_jitter: float = 0.0) -> dict[str, Any]:
+    """A valid scene mapping (as a scene file holds it) of ``family`` from ``seed``; deterministic. With
+    ``size_jitter`` j > 0 every object's size is scaled by its own factor, uniform in [1 - j, 1 + j] (the same
+    kind then comes in several sizes, as real mugs do; the suites have one size per kind)."""
     if family not in BUILDERS:
         raise ValueError(f"unknown family {family!r}; known: {list(FAMILIES + LARGE_FAMILIES)}")
+    if not 0.0 <= size_jitter < 1.0:
+        raise ValueError(f"size_jitter must be in [0, 1), got {size_jitter}")
     name = name or f"{family}-{seed}"
     last: list[str] = []
     for attempt in range(max_attempts):
-        data = _draft(family, seed, attempt, name)
+        data = _draft(family, seed, attempt, name, size_jitter)
         scenario = parse_scenario(data, src=f"<generated {name}>")
         found = violations(scenario)
         if not found and len(scenario.objects) >= MIN_OBJECTS.get(family, 4):
@@ -284,8 +307,9 @@ def generate_scene(*, family: str, seed: int, name: str = "", max_attempts: int 
     raise ScenarioError(f"no valid {family} scene from seed {seed} in {max_attempts} attempts; last: {last[:3]}")
 
 
-def suite(name: str, *, size: int = SUITE_SIZE) -> list[dict[str, Any]]:
-    """The scenes of a named suite (``train``, ``val``, ``test``), each named ``<suite>-<index>-<family>``."""
+def suite(name: str, *, size: int = SUITE_SIZE, size_jitter: float = 0.0) -> list[dict[str, Any]]:
+    """The scenes of a named suite (``train``, ``val``, ``test``), each named ``<suite>-<index>-<family>``
+    (``size_jitter``: see ``generate_scene``; the scenes are then named ``<suite>-sized-<index>-<family>``)."""
     if name not in SUITE_SEEDS:
         raise ValueError(f"unknown suite {name!r}; known: {list(SUITE_SEEDS)}")
     if not 0 < size <= MAX_SUITE:
@@ -293,5 +317,7 @@ def suite(name: str, *, size: int = SUITE_SIZE) -> list[dict[str, Any]]:
     out = []
     for i in range(size):
         family = FAMILIES[i % len(FAMILIES)]
-        out.append(generate_scene(family=family, seed=SUITE_SEEDS[name] + i, name=f"{name}-{i:02d}-{family}"))
+        label = f"{name}-sized" if size_jitter > 0 else name
+        out.append(generate_scene(family=family, seed=SUITE_SEEDS[name] + i, name=f"{label}-{i:02d}-{family}",
+                                  size_jitter=size_jitter))
     return out

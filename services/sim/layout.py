@@ -203,7 +203,8 @@ def build_models(scenario: Scenario, rng_for: Callable[[str], np.random.Generato
     for o in scenario.objects:
         if o.kind != "urdf":
             build = catalog.OBJECT_KINDS.get(o.kind) or PART_KINDS[o.kind]
-            models[o.name] = build(o.params, rng_for(o.name))
+            model = build(o.params, rng_for(o.name))
+            models[o.name] = model if o.scale == 1.0 else catalog.scaled(model, o.scale)
     return models
 
 

@@ -111,3 +111,33 @@ def test_an_apartment_holds_at_least_100_objects_over_four_rooms() -> None:
     rooms = {int((f["position_m"][0] + data["room"]["size_m"][0] / 2) // room_w) for f in data["furniture"]}
     assert rooms == set(range(generate.APARTMENT_ROOMS))  # furniture in every room
     assert "apartment" not in generate.FAMILIES  # the suites do not change
+
+
+def test_size_jitter_scales_objects_and_leaves_the_suites_as_they_were() -> None:
+    """With size jitter every object carries its own size factor and its built model is that much larger or
+    smaller (the same kind in several sizes: what a size feature must survive); without it the scene is the one
+    the suites always had, so their fitted numbers stay valid."""
+    plain = generate.generate_scene(family="single_shelf", seed=30000, name="s")
+    assert generate.generate_scene(family="single_shelf", seed=30000, name="s", size_jitter=0.0) == plain
+    assert all("scale" not in o for o in plain["objects"])
+    sized = generate.generate_scene(family="single_shelf", seed=30000, name="s", size_jitter=0.25)
+    scales = [o["scale"] for o in sized["objects"] if "scale" in o]
+    assert len(scales) >= 4 and min(scales) >= 0.75 and max(scales) <= 1.25 and np.std(scales) > 0.05
+    sc = parse_scenario(sized)
+    assert violations(sc) == []
+    models = scene_models(sc)
+    for o in sc.objects[:4]:
+        ref = generate.catalog.OBJECT_KINDS[o.kind](o.params, np.random.default_rng(0)).mesh.vertices()
+        got = models[o.name].mesh.vertices()
+        assert np.allclose(np.ptp(got, axis=0), o.scale * np.ptp(ref, axis=0), rtol=1e-6)
+    with pytest.raises(ValueError, match="size_jitter"):
+        generate.generate_scene(family="single_shelf", seed=1, size_jitter=1.0)
+
+
+def test_a_scene_with_size_jitter_is_at_rest_in_pybullet() -> None:
+    data = generate.suite("val", size=5, size_jitter=0.25)[4]
+    assert data["name"] == "val-sized-04-cluttered_shelf"
+    with World(parse_scenario(data), renderer="tiny", width=32, height=24, dynamic_objects=True) as world:
+        moved = world.settle(steps=120)
+    worst = max(moved, key=moved.__getitem__)
+    assert moved[worst] < 0.01, f"{data['name']}: {worst} moved {moved[worst]:.3f} m"
