@@ -922,9 +922,12 @@ def main() -> None:
                         g = seg == oid
                         ys, xs = np.nonzero(g)
                         box = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
+                        pts = emb.support_points(frame, g)
+                        if len(pts) == 0:
+                            continue
                         f = emb.embedder.embed_instances(frame, [Proposal(box_xyxy=box, mask=g)],
                                                          fusion_weight_crop=emb.params.fusion_weight_crop,
-                                                         labels=vocab)
+                                                         labels=vocab, points=[pts])
                         q = in_frame_belief(f, emb.label_embeddings, 30.0)[0]
                         gt_mask_correct[0] += int(vocab[int(q.argmax())] == labels_of[oid])
                         gt_mask_correct[1] += 1

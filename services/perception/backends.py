@@ -25,10 +25,10 @@ DEFAULT_FUSION_WEIGHT = {"embedded": 0.75, "openvocab": 0.5, "simulated": 0.5}
 #: simulated: 26.67 on 2,300 instances of the first 10 train scenes x 20 views (`bench/perception.py
 #: --calibrate`, docs/data/calibrate_train.txt). openvocab uses the CLIP model's own logit scale instead.
 DEFAULT_TAU = {"embedded": 10.75, "simulated": 26.67}
-#: embedded's faster recipes have their own projection, b and tau (fitted the same way on the same frames;
-#: docs/data/fit_embedded_train_no_ssd.txt, ..._fast.txt), keyed by (ssd_expert_weight, fusion_weight_crop): with
-#: ``tau`` unset, choosing the recipe's two settings is enough. Any other recipe gets DEFAULT_TAU["embedded"].
-EMBEDDED_RECIPE_TAU = {(0.5, 0.75): 10.75, (0.0, 0.75): 10.05, (0.0, 1.0): 8.74}
+#: embedded's faster recipes have their own projection (with size rows), b and tau, fitted the same way on the same
+#: frames (docs/data/fit_embedded_train_no_ssd.txt, ..._fast.txt), keyed by (ssd_expert_weight, fusion_weight_crop):
+#: with ``tau`` unset, choosing the recipe's two settings is enough. Any other recipe gets DEFAULT_TAU["embedded"].
+EMBEDDED_RECIPE_TAU = {(0.5, 0.75): 10.75, (0.0, 0.75): 10.86, (0.0, 1.0): 10.42}
 
 
 def resolve_tau(cfg: PerceptionConfig, *, model_logit_scale: float | None = None) -> float:

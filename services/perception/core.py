@@ -299,6 +299,16 @@ class Perceiver:
                           embeddings=self.label_embeddings.astype(np.float32), logit_scale=float(self.params.tau),
                           label_log_prior=self.label_log_prior)
 
+    def support_points(self, frame: Frame, mask: np.ndarray, *,
+                       box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """(n, 3) float32 denoised support points in the world frame of an instance's mask (``box``: the mask's
+        bounding box, when known): what its Observation carries."""
+        p = self.params
+        pts = backproject(frame.depth, frame.intrinsics, T_world_cam=frame.T_world_cam, mask=mask,
+                          box=box if box is not None else mask_bbox(mask))
+        return denoise_points(pts, eps_m=p.dbscan_eps_m, min_points=p.dbscan_min_points, voxel_m=p.voxel_m,
+                              max_points=p.max_support_points).astype(np.float32)
+
     def process(self, frame: Frame) -> Observations:
         """All observations d_j^t of one valid frame (call ``validate_frame`` first); may be empty."""
         t0 = time.perf_counter()
@@ -325,12 +335,10 @@ class Perceiver:
             assert prop.mask is not None
             box = mask_bbox(prop.mask)
             assert box is not None
-            pts = backproject(frame.depth, frame.intrinsics, T_world_cam=frame.T_world_cam, mask=prop.mask, box=box)
-            pts = denoise_points(pts, eps_m=p.dbscan_eps_m, min_points=p.dbscan_min_points, voxel_m=p.voxel_m,
-                                 max_points=p.max_support_points)
+            pts = self.support_points(frame, prop.mask, box=box)
             if len(pts) < p.min_points:
                 continue
-            kept.append((ci, prop, pts.astype(np.float32), box))
+            kept.append((ci, prop, pts, box))
         observations: list[Observation] = []
         if pending is not None and not kept:
             pending.finish([])  # waits for the workers (no frame's work may run on into the next)

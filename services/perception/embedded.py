@@ -339,11 +339,6 @@ class ConSEEmbedder:
                                    lambda it, i: self._classify(self._prepare(imgs[i], fills[i]), it), run_ssd)
         return PendingInstances(self, pending, box_crops, w)
 
-    @property
-    def needs_points(self) -> bool:
-        """Whether f_vis depends on the support points (the projection in use has size rows)."""
-        return self.projection is not None and self.projection.size_scale > 0
-
     def finish_instances(self, probs: np.ndarray, ssd_scores: np.ndarray | None, w: float, *,
                          extents_m: np.ndarray | None = None) -> np.ndarray:
         """f_vis of proposals from their crops' probabilities (box crop first), SSD scores and support-point

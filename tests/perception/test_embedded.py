@@ -370,7 +370,7 @@ def test_a_projection_with_size_rows_names_objects_by_their_support_points(encod
     proj = TextProjection(W=W, blend=0.0, lam=1.0, base_recipe=base.base_recipe, size_scale=0.5)  # ... tall: lamp
     e = ConSEEmbedder(encoder=encoder, ssd=None, ssd_weight=0.0, prior_adjust=False, fusion_weight_crop=1.0,
                       projections={base.base_recipe: proj})
-    assert e.needs_points and f"-proj{proj.key}" in e.recipe
+    assert e.projection is proj and f"-proj{proj.key}" in e.recipe
     frame, _ = synthetic_frame(width=320, height=240)
     props = DepthProposer(min_mask_pixels=60, max_instance_extent_m=0.9, max_depth_m=8.0,
                           propose_structures=False).detect(frame, [])[:2]
