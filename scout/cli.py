@@ -315,7 +315,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if unknown or not methods:
         raise ValueError(f"--methods: unknown methods {unknown}; use scout and/or lawnmower")
     seeds = int_list(args.seeds, option="--seeds")
-    paths = resolve_scenes(spec, scenes_dir=out_dir / "scenes", suite_size=args.suite_size)
+    paths = resolve_scenes(spec, scenes_dir=out_dir / "scenes", suite_size=args.suite_size,
+                           size_jitter=args.size_jitter)
     by_name: dict[str, str] = {}
     for path in paths:
         name = load_scenario(path, validate=False).name
@@ -352,7 +353,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
                 return _report_failure(exc, prefix="scout eval", interrupted=why)
             # a --settings run is labelled by its setting even when it names one (not by --perception's default)
             write_results(trials, sub_dir, perception=name if args.settings else args.perception,
-                          command=command, suite=args.suite or None)
+                          command=command, suite=(f"{args.suite}-sized" if args.suite and args.size_jitter > 0
+                                                  else args.suite or None))
             matrix[name] = trials
             if len(settings) == 1:
                 print((sub_dir / "results.md").read_text())
@@ -654,6 +656,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "default simple,challenging unless --suite is given")
     ev.add_argument("--suite", default="", help="also run a generated suite: train, val or test")
     ev.add_argument("--suite-size", type=_positive_int, default=20, help="scenes per suite (default %(default)s)")
+    ev.add_argument("--size-jitter", type=float, default=0.0, metavar="J",
+                    help="a suite's objects each scaled by its own factor in [1-J, 1+J] (default 0: as generated)")
     ev.add_argument("--methods", default="scout,lawnmower", help="comma-separated (default %(default)s)")
     ev.add_argument("--seeds", default="0,1,2",
                     help="comma-separated trial seeds (default %(default)s: 3 trials as in the paper)")

@@ -27,8 +27,10 @@ def write_suite(suite: str, out_dir: Path, *, size: int = generate.SUITE_SIZE, s
     return [write_scene(data, out_dir) for data in generate.suite(suite, size=size, size_jitter=size_jitter)]
 
 
-def resolve_scenes(spec: str, *, scenes_dir: Path, suite_size: int = generate.SUITE_SIZE) -> list[str]:
-    """Comma-separated shipped scene names, scene-file paths and suite names -> scene names or paths to run.
+def resolve_scenes(spec: str, *, scenes_dir: Path, suite_size: int = generate.SUITE_SIZE,
+                   size_jitter: float = 0.0) -> list[str]:
+    """Comma-separated shipped scene names, scene-file paths and suite names -> scene names or paths to run (a
+    suite's objects sized by ``size_jitter``, see ``generate.generate_scene``).
 
     Every entry is checked (and every file loaded and validated) before anything runs, so a typo fails at once."""
     out: list[str] = []
@@ -36,7 +38,8 @@ def resolve_scenes(spec: str, *, scenes_dir: Path, suite_size: int = generate.SU
         if not item:
             continue
         if item in generate.SUITE_SEEDS:
-            out += [str(p) for p in write_suite(item, scenes_dir / item, size=suite_size)]
+            folder = scenes_dir / (f"{item}-sized" if size_jitter > 0 else item)
+            out += [str(p) for p in write_suite(item, folder, size=suite_size, size_jitter=size_jitter)]
             continue
         if item not in available() and not Path(item).suffix and not Path(item).exists():
             raise ScenarioError(f"{item!r} is neither a shipped scene ({', '.join(available())}), a suite "

@@ -141,3 +141,14 @@ def test_a_scene_with_size_jitter_is_at_rest_in_pybullet() -> None:
         moved = world.settle(steps=120)
     worst = max(moved, key=moved.__getitem__)
     assert moved[worst] < 0.01, f"{data['name']}: {worst} moved {moved[worst]:.3f} m"
+
+
+def test_eval_resolves_a_sized_suite_into_its_own_folder(tmp_path: Path) -> None:
+    from scout.scenes import resolve_scenes
+
+    plain = resolve_scenes("val", scenes_dir=tmp_path, suite_size=1)
+    sized = resolve_scenes("val", scenes_dir=tmp_path, suite_size=1, size_jitter=0.25)
+    assert Path(plain[0]).parent.name == "val" and Path(sized[0]).parent.name == "val-sized"
+    assert load_scenario(sized[0]).name == "val-sized-00-single_shelf"
+    assert any(o.scale != 1.0 for o in load_scenario(sized[0]).objects)
+    assert all(o.scale == 1.0 for o in load_scenario(plain[0]).objects)
