@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -480,6 +481,7 @@ def eval_frames(args: argparse.Namespace) -> dict:
     absorbed_from: dict[str, Counter[str]] = defaultdict(Counter)
     ms: list[float] = []
     collected: dict[str, list] = defaultdict(list)
+    by_depth: dict[str, list[int]] = defaultdict(lambda: [0, 0])
     for si, (meta, frames) in enumerate(cached_scenes(args.eval_frames)):
         vocab = meta["vocabulary"]
         if args.synonyms:
@@ -500,6 +502,7 @@ def eval_frames(args: argparse.Namespace) -> dict:
             mt = match(masks, seg, present)
             views = alone.get(meta["scene"])
             tally(det, masks, mt, seg, objs, alone=None if views is None else views[frame.frame_id])
+            depth_recall(by_depth, mt, seg, frame.depth, objs)
             c["pred"] += len(masks)
             c["pred_matched"] += len(mt)
             for i, o in enumerate(obs.observations):
@@ -549,11 +552,38 @@ def eval_frames(args: argparse.Namespace) -> dict:
            "hubs": [(k, v, round(v / errors, 3)) for k, v in hubs[:5]],
            # which true labels each hub took: a look-alike pair (can <- canister) is not a sink (everything <- it)
            "hub_sources": {k: absorbed_from[k].most_common(3) for k, _ in hubs[:3]}, "median_ms": float(np.median(ms)),
-           "n_frames": len(ms), "detection": summary(det)}
+           "n_frames": len(ms), "detection": summary(det),
+           # every object in view (>= DEPTH_RECALL_MIN_PX visible), by its median depth: how far detection reaches
+           "object_recall_by_depth_m": {k: (f, n, round(f / n, 3)) for k in DEPTH_BIN_NAMES
+                                        for f, n in [by_depth[k]] if n}}
     print_summary(res["detection"])
     if args.collect:
         res["_collected"] = collected
     return res
+
+
+DEPTH_BINS_M = (1.0, 1.5, 2.0, 2.5, 3.0)
+DEPTH_BIN_NAMES = (f"<{DEPTH_BINS_M[0]:g}", *(f"{a:g}-{b:g}" for a, b in itertools.pairwise(DEPTH_BINS_M)),
+                   f">={DEPTH_BINS_M[-1]:g}")
+DEPTH_RECALL_MIN_PX = 20
+
+
+def depth_recall(counts: dict[str, list[int]], matched: dict[int, tuple[int, float]], seg: np.ndarray,
+                 depth: np.ndarray, objects: dict[int, list[str]]) -> None:
+    """Add one frame's objects (kind "object", >= DEPTH_RECALL_MIN_PX visible pixels) to ``counts``: per median-depth
+    bin, [found, in view]; found = a prediction matched it."""
+    hit = {oid for oid, _ in matched.values()}
+    ids, n_px = np.unique(seg[seg >= 0], return_counts=True)
+    for oid, n in zip(ids.tolist(), n_px.tolist(), strict=True):
+        if n < DEPTH_RECALL_MIN_PX or objects.get(oid, ["", ""])[1] != "object":
+            continue
+        d = depth[seg == oid]
+        d = d[d > 0]
+        if len(d) == 0:
+            continue
+        c = counts[DEPTH_BIN_NAMES[int(np.digitize(float(np.median(d)), DEPTH_BINS_M))]]
+        c[0] += int(oid in hit)
+        c[1] += 1
 
 
 def fit_embedded(args: argparse.Namespace) -> None:
