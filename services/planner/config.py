@@ -51,6 +51,9 @@ class PlannerConfig:
     vis_max_range: bool = True  # a ray hit beyond the robot's max_range_m does not count as seeing the node
     enclosing_boxes_occlude: bool = False  # True = paper: a shelf's box hides the objects standing inside it
     coverage_rays: int = 360  # angular resolution of the 2D line-of-sight test used for FOV(v)
+    # range of FOV(v) for coverage (S_cov and the 95% test); 0 = the camera's max range (paper). Shorter counts only
+    # floor the perception can find objects at (bench/perception.py object_recall_by_depth_m)
+    coverage_range_m: float = 0.0
 
     # -- convergence ----------------------------------------------------------------------------------------------
     coverage_threshold: float = 0.95
@@ -104,6 +107,8 @@ class PlannerConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.coverage_range_m < 0:
+            raise ValueError(f"coverage_range_m must be >= 0 (0: the camera's range), got {self.coverage_range_m}")
         if self.ring_radius_min_m > self.ring_radius_max_m:
             raise ValueError("ring_radius_min_m must not exceed ring_radius_max_m")
         for name in ("top_k", "ring_views", "geo_headings", "ray_stride_px", "max_observations", "lawnmower_headings",

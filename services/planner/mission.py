@@ -120,7 +120,8 @@ class Mission:
         self.grid = PlanningGrid(occupancy, resolution_m=self.cfg.planning_resolution_m,
                                  footprint_radius_m=self.robot.footprint_radius_m,
                                  unknown_is_free=self.cfg.unknown_is_free)
-        self.coverage = CoverageModel(self.grid, max_range_m=self.robot.max_range_m,
+        coverage_range_m = min(self.cfg.coverage_range_m or self.robot.max_range_m, self.robot.max_range_m)
+        self.coverage = CoverageModel(self.grid, max_range_m=coverage_range_m,
                                       fov_x_rad=self.robot.intrinsics.fov_x_rad, n_rays=self.cfg.coverage_rays)
         self.planner = UGTPlanner(self.cfg, self.grid, self.coverage, self.robot, occupancy)
         travel = self.grid.travel_field(self.pose[:2])
