@@ -72,6 +72,7 @@ def fit_projection(*, X: np.ndarray, F_conse: np.ndarray, y: np.ndarray, is_obje
 
     for scale in size_scales if extent_m is not None else (0.0,):
         X, W0 = inputs(scale)
+        Ft = np.zeros_like(F_conse)  # the test rows' f (only they are read)
         for lam in lams:
             scores: dict[float, list[tuple[float, float]]] = {b: [] for b in blends}
             for fold in folds:
@@ -82,9 +83,7 @@ def fit_projection(*, X: np.ndarray, F_conse: np.ndarray, y: np.ndarray, is_obje
                     seen = test[~np.isin(names[test], list(fold))]
                     W = fit_ridge(X[fit_rows], Y[fit_rows], lam=lam, W0=W0)
                     for b in blends:
-                        F = TextProjection(W=W, blend=b, lam=lam, base_recipe="").apply(X[test], F_conse[test])
-                        Ft = np.zeros_like(F_conse)
-                        Ft[test] = F
+                        Ft[test] = TextProjection(W=W, blend=b, lam=lam, base_recipe="").apply(X[test], F_conse[test])
                         scores[b].append((_top1(Ft, unseen, y, scene, E), _top1(Ft, seen, y, scene, E)))
             for b in blends:
                 u, s = np.nanmean(np.array(scores[b]), axis=0)

@@ -398,5 +398,7 @@ class PendingInstances:
             probs = probs[[per * i + j for i in keep for j in range(per)]].reshape(-1, probs.shape[1])
             if e.ssd is not None:
                 ssd_scores = e.ssd.scores([padded(*self.box_crops[i]) for i in keep])
-        extents = np.array([support_extent(p) for p in points]).reshape(-1, 3) if points is not None else None
+        sized = e.projection is not None and e.projection.size_scale > 0  # (only then are the extents read)
+        extents = np.array([support_extent(p) for p in points]).reshape(-1, 3) if sized and points is not None \
+            else None
         return e.finish_instances(probs, ssd_scores, self.w, extents_m=extents)
