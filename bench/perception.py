@@ -630,11 +630,14 @@ def fit_embedded(args: argparse.Namespace) -> None:
                                         vocabularies=col["meta_vocab"], embedder=base, command=cmd.strip(),
                                         extent_m=np.array(col["ext"], np.float32))
         for r in table:
-            print(f"projection size {r.get('size_scale')} lam {r['lam']} blend {r['blend']}: top-1 on left-out "
+            print(f"projection size {r.get('size_scale')} shape {r.get('shape_rows')} lam {r['lam']} "
+                  f"blend {r['blend']}: top-1 on left-out "
                   f"labels {r['unseen_top1']:.3f}, on fitted labels {r['seen_top1']:.3f}, H {r['H']:.3f}")
-        projection_report = {"lam": proj.lam, "blend": proj.blend, "size_scale": proj.size_scale, "key": proj.key,
+        projection_report = {"lam": proj.lam, "blend": proj.blend, "size_scale": proj.size_scale,
+                             "shape_rows": proj.shape_rows, "key": proj.key,
                              "selection": table}
-        print(f"projection chosen: lam {proj.lam:g}, blend {proj.blend:g}, size scale {proj.size_scale:g}")
+        print(f"projection chosen: lam {proj.lam:g}, blend {proj.blend:g}, size scale {proj.size_scale:g}, shape rows "
+              f"{proj.shape_rows}")
         if not args.dry_run:
             save_projection(proj)
             projection_report["written"] = str(PROJECTION_PATH)

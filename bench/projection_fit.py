@@ -7,7 +7,8 @@ TPAMI 2019): the training labels are split into 3 folds; for each fold the map i
 scenes (scene parity) without that fold's instances and scored on the other half. A map fitted on all labels
 wins in-domain but forgets labels it never saw; H picks the blend that does both. The size rows' scale
 (``projection.size_features``; 0: none) is chosen with them the same way: size bins learnt for the fitted labels
-pull objects of left-out labels towards those labels, which the left-out half of H counts.
+pull objects of left-out labels towards those labels, which the left-out half of H counts. The shape bins
+(``projection.shape_features``) are tried with and without at every size scale.
 
 The returned f of the training proposals are cross-fitted (each scene's f from the map fitted on the other
 half of the scenes), so the prior adjustment b and tau that are fitted on them see out-of-sample evidence.
@@ -19,11 +20,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from services.perception.projection import SIZE_FEATURES, TextProjection, conse_prior_map, fit_ridge, size_features
+from services.perception.projection import TextProjection, conse_prior_map, fit_ridge, size_rows
 
 LAMS = (0.3, 1.0, 3.0, 10.0)
 BLENDS = (0.0, 0.5, 0.75, 1.0, 1.5, 2.0)
-SIZE_SCALES = (0.0, 0.1, 0.2, 0.4)
+SIZE_SCALES = (0.0, 0.1, 0.2, 0.4, 0.8)
+#: without and with the shape bins (tried at every size scale > 0)
+SHAPE_ROWS = (False, True)
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -40,7 +43,7 @@ def _top1(F: np.ndarray, rows: np.ndarray, y: np.ndarray, scene: np.ndarray, E: 
 def fit_projection(*, X: np.ndarray, F_conse: np.ndarray, y: np.ndarray, is_object: np.ndarray, scene: np.ndarray,
                    vocabularies: Sequence[Sequence[str]], embedder, lams: Sequence[float] = LAMS,  # type: ignore[no-untyped-def]
                    blends: Sequence[float] = BLENDS, seed: int = 0, extent_m: np.ndarray | None = None,
-                   size_scales: Sequence[float] = SIZE_SCALES,
+                   size_scales: Sequence[float] = SIZE_SCALES, shape_rows: Sequence[bool] = SHAPE_ROWS,
                    command: str = "") -> tuple[TextProjection, np.ndarray, list[dict]]:
     """(projection fitted on every labelled proposal with the chosen lam, beta and size scale, cross-fitted f of
     every proposal, the selection table). y: label index in the row's scene vocabulary (-1: unmatched); X the
@@ -62,16 +65,19 @@ def fit_projection(*, X: np.ndarray, F_conse: np.ndarray, y: np.ndarray, is_obje
     parity = scene % 2
     table: list[dict] = []
 
-    def inputs(scale: float) -> tuple[np.ndarray, np.ndarray]:
-        """x and W0 with the size rows at ``scale`` (W0 is 0 there: ConSE knows no size)."""
+    def inputs(scale: float, shape: bool) -> tuple[np.ndarray, np.ndarray]:
+        """x and W0 with the size (and shape) rows at ``scale`` (W0 is 0 there: ConSE knows no size)."""
         if scale <= 0:
             return X_image, W0_image
         assert extent_m is not None
-        return (np.hstack([X_image, size_features(extent_m, scale=scale)]),
-                np.vstack([W0_image, np.zeros((SIZE_FEATURES, W0_image.shape[1]), np.float32)]))
+        rows = size_rows(extent_m, scale=scale, shape_rows=shape)
+        return (np.hstack([X_image, rows]),
+                np.vstack([W0_image, np.zeros((rows.shape[1], W0_image.shape[1]), np.float32)]))
 
-    for scale in size_scales if extent_m is not None else (0.0,):
-        X, W0 = inputs(scale)
+    grid = [(0.0, False)] + [(s, sh) for s in size_scales if s > 0 for sh in shape_rows] if extent_m is not None \
+        else [(0.0, False)]
+    for scale, shape in grid:
+        X, W0 = inputs(scale, shape)
         Ft = np.zeros_like(F_conse)  # the test rows' f (only they are read)
         for lam in lams:
             scores: dict[float, list[tuple[float, float]]] = {b: [] for b in blends}
@@ -87,7 +93,7 @@ def fit_projection(*, X: np.ndarray, F_conse: np.ndarray, y: np.ndarray, is_obje
                         scores[b].append((_top1(Ft, unseen, y, scene, E), _top1(Ft, seen, y, scene, E)))
             for b in blends:
                 u, s = np.nanmean(np.array(scores[b]), axis=0)
-                table.append({"size_scale": scale, "lam": lam, "blend": b, "unseen_top1": float(u),
+                table.append({"size_scale": scale, "shape_rows": shape, "lam": lam, "blend": b, "unseen_top1": float(u),
                               "seen_top1": float(s), "H": float(2 * u * s / (u + s)) if u + s > 0 else 0.0})
     conse_scores = []
     for fold in folds:
@@ -98,11 +104,13 @@ def fit_projection(*, X: np.ndarray, F_conse: np.ndarray, y: np.ndarray, is_obje
     u, s = np.nanmean(np.array(conse_scores), axis=0)
     table.append({"lam": None, "blend": None, "method": "ConSE alone", "unseen_top1": float(u), "seen_top1": float(s),
                   "H": float(2 * u * s / (u + s)) if u + s > 0 else 0.0})
-    best = max((r for r in table if r["lam"] is not None), key=lambda r: r["H"])  # the first of equals: less size
+    # the first of equals: less size, no shape rows
+    best = max((r for r in table if r["lam"] is not None), key=lambda r: r["H"])
     lam, blend, scale = float(best["lam"]), float(best["blend"]), float(best["size_scale"])
-    X, W0 = inputs(scale)
+    shape = bool(best["shape_rows"])
+    X, W0 = inputs(scale, shape)
     proj = TextProjection(W=fit_ridge(X[lab], Y[lab], lam=lam, W0=W0), blend=blend, lam=lam,
-                          base_recipe=embedder.base_recipe, command=command, size_scale=scale)
+                          base_recipe=embedder.base_recipe, command=command, size_scale=scale, shape_rows=shape)
     F_oof = np.zeros_like(F_conse, dtype=np.float32)
     for a in (0, 1):
         rows = lab[parity[lab] == a]

@@ -15,20 +15,20 @@ DEFAULT_FUSION_WEIGHT = {"embedded": 0.75, "openvocab": 0.5, "simulated": 0.5}
 
 #: Calibrated temperature tau of q(c) = softmax(tau cos(f_vis, e_c) + b_c) per backend: temperature scaling (Guo et
 #: al. 2017, minimum NLL of the true label) on matched instances of rendered frames of the TRAIN suite.
-#: embedded: 10.75, fitted jointly with its prior adjustment b(tau) on the cross-fitted f of the learned projection
-#: (issue 14: no hubness coordinate, SSD expert, mean-filled crops, target prior = train label share ** 0.5,
-#: projection lam 10 / blend 0.5 / size rows 0.2, the segmentation of issue 14's gaps) by `bench/perception.py
-#: --fit-embedded <train frames>` on the train suite with object sizes varied (`scout scenes generate --suite train
-#: --size-jitter 0.25`), 20 scenes x 10 random views, 1,350 matched instances (output:
-#: docs/data/fit_embedded_train.txt; 12.82 on the train suite's one size per kind, 9.70 without the size rows, 9.36
-#: with the former segmentation, 8.87 before the projection). The fallback of recipes without a tau of their own.
+#: embedded: 11.92 for the default recipe (no SSD expert, both crops w = 0.75), fitted jointly with its prior
+#: adjustment b(tau) on the cross-fitted f of the learned projection (lam 10 / blend 0.75 / size and shape rows
+#: 0.4; no hubness coordinate, mean-filled crops, target prior = train label share ** 0.5) by `bench/perception.py
+#: --fit-embedded <train frames> --set ssd_expert_weight=0` on the train suite with object sizes varied (`scout
+#: scenes generate --suite train --size-jitter 0.25`), 20 scenes x 10 random views, 1,350 matched instances
+#: (output: docs/data/fit_embedded_train_no_ssd.txt). The fallback of recipes without a tau of their own.
 #: simulated: 26.67 on 2,300 instances of the first 10 train scenes x 20 views (`bench/perception.py
 #: --calibrate`, docs/data/calibrate_train.txt). openvocab uses the CLIP model's own logit scale instead.
-DEFAULT_TAU = {"embedded": 10.75, "simulated": 26.67}
-#: embedded's faster recipes have their own projection (with size rows), b and tau, fitted the same way on the same
-#: frames (docs/data/fit_embedded_train_no_ssd.txt, ..._fast.txt), keyed by (ssd_expert_weight, fusion_weight_crop):
-#: with ``tau`` unset, choosing the recipe's two settings is enough. Any other recipe gets DEFAULT_TAU["embedded"].
-EMBEDDED_RECIPE_TAU = {(0.5, 0.75): 10.75, (0.0, 0.75): 10.86, (0.0, 1.0): 10.42}
+DEFAULT_TAU = {"embedded": 11.92, "simulated": 26.67}
+#: embedded's other recipes have their own projection, b and tau, fitted the same way on the same frames
+#: (docs/data/fit_embedded_train.txt with the SSD expert, ..._fast.txt crop only), keyed by (ssd_expert_weight,
+#: fusion_weight_crop): with ``tau`` unset, choosing the recipe's two settings is enough. Any other recipe gets
+#: DEFAULT_TAU["embedded"].
+EMBEDDED_RECIPE_TAU = {(0.0, 0.75): 11.92, (0.5, 0.75): 11.53, (0.0, 1.0): 10.72}
 
 
 def resolve_tau(cfg: PerceptionConfig, *, model_logit_scale: float | None = None) -> float:

@@ -70,9 +70,11 @@ class PerceptionConfig:
     use_ssd: bool = False
     ssd_score_threshold: float = 0.5
     #: Weight a of the second label expert, SSD-MobileNet COCO on upscaled proposal crops, fused log-linearly
-    #: with the EfficientNet ConSE vector (0 = off, no SSD pass). 0.5: best of 0-0.7 on the train suite (fit on
-    #: its even scenes, scored on its odd ones; docs/perception.md).
-    ssd_expert_weight: float = 0.5
+    #: with the EfficientNet ConSE vector (0 = off, no SSD pass, the default). 0.5: best of 0-0.7 on the train
+    #: suite (fit on its even scenes, scored on its odd ones; docs/perception.md), the recipe with SSD; off by
+    #: default because that recipe takes 280 ms per frame on 2 cores (issue 14's bar is 200 ms) and of the two
+    #: recipes within it, no SSD has the better train criterion (docs/perception.md "Recipes now").
+    ssd_expert_weight: float = 0.0
     #: The SSD expert's mosaic: tile x tile proposal crops per 300 x 300 forward pass.
     ssd_tile: int = 2
     #: Worker threads of the model invocations (workers.py): each has its own EfficientNet interpreter and takes

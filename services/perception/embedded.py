@@ -357,7 +357,8 @@ class ConSEEmbedder:
         if self.projection is not None and len(raw) and w == self.fusion_weight_crop:
             x = projection_inputs(probs[0::per] if w > 0 else None, probs[per - 1::per] if w < 1 else None,
                                   ssd_scores if self.ssd_weight > 0 else None, top_k=self.top_k,
-                                  extent_m=extents_m, size_scale=self.projection.size_scale)
+                                  extent_m=extents_m, size_scale=self.projection.size_scale,
+                                  shape_rows=self.projection.shape_rows)
             raw = self.projection.apply(x, raw)
         self.last_inputs = raw
         self.last_probs = (probs, per)  # the crops' probabilities (box crop first), for the benchmarks

@@ -24,6 +24,12 @@ log-size bins of its height and its smaller and larger horizontal extent (5-95% 
 axis), times ``size_scale`` (chosen with lam and beta by the same criterion; W0 is 0 on those rows, so the size
 rows only carry what the fit learnt). A size row learnt for fitted labels can pull objects of unseen labels
 towards them: the left-out-label half of the criterion is what measures that.
+
+Shape (``shape_rows``): objects of one kind come in many sizes, so a kind's size bins spread out, while its
+proportions stay (a clock is a flat disc at any size, a can a stout cylinder). With shape rows x also holds one-hot
+log-ratio bins of height / larger horizontal extent and smaller / larger horizontal extent, at the same scale. From
+one view the extent along the line of sight is the visible surface's depth, so the ratios are the view's, not the
+object's; the fit learns them as they are seen.
 """
 
 from __future__ import annotations
@@ -58,6 +64,9 @@ def top_k_renormalised(p: np.ndarray, k: int) -> np.ndarray:
 #: Bin edges of log extent (metres): shelf objects span ~3 cm to ~0.7 m (10 bins per size).
 SIZE_EDGES_M = (0.03, 0.05, 0.07, 0.1, 0.14, 0.2, 0.3, 0.45, 0.7)
 SIZE_FEATURES = 3 * (len(SIZE_EDGES_M) + 1)
+#: Bin edges of the shape ratios (height / larger horizontal, smaller / larger horizontal extent)
+SHAPE_EDGES = (0.15, 0.25, 0.4, 0.6, 0.8, 1.0, 1.25, 1.7, 2.5, 4.0)
+SHAPE_FEATURES = 2 * (len(SHAPE_EDGES) + 1)
 
 
 def support_extent(points_world: np.ndarray) -> np.ndarray:
@@ -84,11 +93,36 @@ def size_features(extent_m: np.ndarray, *, scale: float) -> np.ndarray:
     return out
 
 
+def shape_features(extent_m: np.ndarray, *, scale: float) -> np.ndarray:
+    """(n, SHAPE_FEATURES): one-hot log-ratio bins of height / larger and smaller / larger horizontal extent,
+    times ``scale``; unchanged when the object is scaled or turned."""
+    e = np.log(np.maximum(np.atleast_2d(np.asarray(extent_m, dtype=np.float64)), 1e-3))
+    if e.shape[1] != 3:
+        raise ValueError(f"extents must be (n, 3) metres per world axis, got shape {e.shape}")
+    edges = np.log(np.array(SHAPE_EDGES))
+    horizontal = np.sort(e[:, :2], axis=1)
+    out = np.zeros((len(e), SHAPE_FEATURES), np.float32)
+    # (rounded so that a ratio on a bin edge falls in one bin whatever the object's scale)
+    for part, v in enumerate((e[:, 2] - horizontal[:, 1], horizontal[:, 0] - horizontal[:, 1])):
+        out[np.arange(len(v)), part * (len(edges) + 1) + np.digitize(np.round(v, 9), edges)] = scale
+    return out
+
+
+def size_rows(extent_m: np.ndarray, *, scale: float, shape_rows: bool) -> np.ndarray:
+    """The size part of x: size bins, then shape bins when ``shape_rows``, all times ``scale``."""
+    parts = [size_features(extent_m, scale=scale)]
+    if shape_rows:
+        parts.append(shape_features(extent_m, scale=scale))
+    return np.concatenate(parts, axis=1)
+
+
 def projection_inputs(p_crop: np.ndarray | None, p_masked: np.ndarray | None, ssd_scores: np.ndarray | None, *,
-                      top_k: int, extent_m: np.ndarray | None = None, size_scale: float = 0.0) -> np.ndarray:
+                      top_k: int, extent_m: np.ndarray | None = None, size_scale: float = 0.0,
+                      shape_rows: bool = False) -> np.ndarray:
     """x per proposal: [top-k renormalised probabilities of the box crop, of the masked crop, SSD class scores,
-    size bins], each part only when the recipe computes it (None: left out; size bins when ``size_scale`` > 0,
-    from ``extent_m``, (n, 3) as ``support_extent`` gives it)."""
+    size bins, shape bins], each part only when the recipe computes it (None: left out; size bins when
+    ``size_scale`` > 0, from ``extent_m``, (n, 3) as ``support_extent`` gives it; shape bins also with
+    ``shape_rows``)."""
     parts = [top_k_renormalised(p, top_k) for p in (p_crop, p_masked) if p is not None]
     if ssd_scores is not None:
         parts.append(np.atleast_2d(np.asarray(ssd_scores, dtype=np.float32)))
@@ -97,7 +131,7 @@ def projection_inputs(p_crop: np.ndarray | None, p_masked: np.ndarray | None, ss
     if size_scale > 0:
         if extent_m is None:
             raise ValueError("this projection takes the proposals' size: pass their support points' extents")
-        parts.append(size_features(extent_m, scale=size_scale))
+        parts.append(size_rows(extent_m, scale=size_scale, shape_rows=shape_rows))
     return np.concatenate(parts, axis=1)
 
 
@@ -136,6 +170,8 @@ class TextProjection:
     command: str = ""
     #: weight of the size bins in x (0: no size rows; see the module doc)
     size_scale: float = 0.0
+    #: x also holds shape bins (at ``size_scale``; see the module doc)
+    shape_rows: bool = False
 
     def __post_init__(self) -> None:
         if self.W.ndim != 2 or not np.all(np.isfinite(self.W)):
@@ -144,15 +180,19 @@ class TextProjection:
             raise ValueError(f"blend must be >= 0, got {self.blend}")
         if self.size_scale < 0:
             raise ValueError(f"size_scale must be >= 0, got {self.size_scale}")
+        if self.shape_rows and self.size_scale <= 0:
+            raise ValueError("shape rows are weighted by size_scale: it must be > 0 with shape_rows")
 
     @property
     def key(self) -> str:
-        """First 8 hex digits of sha256 over W, the blend and the size scale: part of the recipe, so a refit
-        invalidates b."""
+        """First 8 hex digits of sha256 over W, the blend, the size scale and the shape rows: part of the recipe,
+        so a refit invalidates b."""
         h = hashlib.sha256(np.ascontiguousarray(self.W, dtype=np.float32).tobytes())
         h.update(f"{self.blend:.6g}".encode())
         if self.size_scale > 0:  # (projections without size rows keep the keys they were stored under)
             h.update(f"size{self.size_scale:.6g}".encode())
+        if self.shape_rows:
+            h.update(b"shape")
         return h.hexdigest()[:8]
 
     def apply(self, X: np.ndarray, f_conse: np.ndarray) -> np.ndarray:
@@ -172,7 +212,8 @@ class TextProjection:
 def load_projections(path: Path = PROJECTION_PATH) -> dict[str, TextProjection]:
     """base recipe -> its stored projection (one entry per recipe ``--fit-embedded`` was run for); {} when none."""
     return {r: TextProjection(W=e["W"].astype(np.float32), blend=float(e["blend"]), lam=float(e["lam"]), base_recipe=r,
-                              command=str(e["command"]), size_scale=float(e.get("size_scale", 0.0)))
+                              command=str(e["command"]), size_scale=float(e.get("size_scale", 0.0)),
+                              shape_rows=bool(e.get("shape_rows", False)))
             for r, e in read_entries(path, "base_recipe").items()}
 
 
@@ -181,5 +222,6 @@ def save_projection(proj: TextProjection, path: Path = PROJECTION_PATH) -> None:
     entries = read_entries(path, "base_recipe")
     entries[proj.base_recipe] = {"W": proj.W.astype(np.float32), "blend": np.array(proj.blend, np.float64),
                                  "lam": np.array(proj.lam, np.float64), "command": np.array(proj.command),
-                                 "size_scale": np.array(proj.size_scale, np.float64)}
+                                 "size_scale": np.array(proj.size_scale, np.float64),
+                                 "shape_rows": np.array(proj.shape_rows)}
     write_entries(path, "base_recipe", entries)

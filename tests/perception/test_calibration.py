@@ -66,10 +66,11 @@ def test_tau_resolution_per_backend() -> None:
 
 
 def test_embedded_faster_recipes_get_their_own_fitted_tau() -> None:
-    """Two settings pick a faster recipe; its tau (fitted with its projection and b) comes with it."""
+    """Two settings pick another recipe; its tau (fitted with its projection and b) comes with it."""
     crop_only = PerceptionConfig(backend="embedded", ssd_expert_weight=0.0, fusion_weight_crop=1.0)
-    no_ssd = PerceptionConfig(backend="embedded", ssd_expert_weight=0.0)
-    assert resolve_tau(crop_only) == pytest.approx(10.42) and resolve_tau(no_ssd) == pytest.approx(10.86)
+    with_ssd = PerceptionConfig(backend="embedded", ssd_expert_weight=0.5)
+    assert resolve_tau(crop_only) == pytest.approx(10.72) and resolve_tau(with_ssd) == pytest.approx(11.53)
+    assert resolve_tau(PerceptionConfig(backend="embedded")) == pytest.approx(11.92)  # the default: no SSD
     assert resolve_tau(dataclasses.replace(crop_only, tau=5.0)) == 5.0  # an explicit tau still wins
     odd = PerceptionConfig(backend="embedded", ssd_expert_weight=0.25)  # a recipe nothing was fitted for
     assert resolve_tau(odd) == DEFAULT_TAU["embedded"]

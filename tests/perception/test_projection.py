@@ -12,6 +12,7 @@ from services.perception.projection import (
     load_projections,
     projection_inputs,
     save_projection,
+    shape_features,
     size_features,
     support_extent,
     top_k_renormalised,
@@ -83,7 +84,13 @@ def test_projections_are_stored_per_recipe_and_the_key_changes_with_the_fit(tmp_
     sized = TextProjection(W=proj.W, blend=0.75, lam=3.0, base_recipe="r", size_scale=0.2)
     assert sized.key != proj.key  # a size scale is part of the recipe
     save_projection(sized, path)
-    assert load_projections(path)["r"].size_scale == 0.2
+    assert load_projections(path)["r"].size_scale == 0.2 and not load_projections(path)["r"].shape_rows
+    shaped = TextProjection(W=proj.W, blend=0.75, lam=3.0, base_recipe="r", size_scale=0.2, shape_rows=True)
+    assert shaped.key not in (sized.key, proj.key)  # shape rows are part of the recipe too
+    save_projection(shaped, path)
+    assert load_projections(path)["r"].shape_rows
+    with pytest.raises(ValueError, match="size_scale"):
+        TextProjection(W=proj.W, blend=0.75, lam=3.0, base_recipe="r", shape_rows=True)
     assert load_projections(tmp_path / "missing.npz") == {}
     with pytest.raises(ValueError, match="features"):
         proj.apply(np.zeros((1, 5)), np.zeros((1, 3)))
@@ -110,3 +117,23 @@ def test_inputs_append_size_bins_only_for_a_sized_projection() -> None:
     assert x.shape == (1, 33) and x[0, 3:].sum() == pytest.approx(0.6)
     with pytest.raises(ValueError, match="size"):
         projection_inputs(p, None, None, top_k=1, size_scale=0.2)
+
+
+def test_shape_bins_keep_an_objects_proportions_at_any_size_and_tell_a_disc_from_a_can() -> None:
+    clock = np.array([[0.2, 0.04, 0.2]])  # a disc on its edge: as tall as wide, thin
+    can = np.array([[0.066, 0.066, 0.12]])  # a stout cylinder
+    f = shape_features(clock, scale=0.5)
+    assert f.shape == (1, 22) and f.sum() == 1.0 and set(np.unique(f)) == {0.0, 0.5}
+    assert np.array_equal(shape_features(clock * 1.6, scale=0.5), f)  # a larger clock: the same shape bins
+    assert np.array_equal(shape_features(clock[:, [1, 0, 2]], scale=0.5), f)  # turned: the same
+    assert not np.array_equal(size_features(clock * 1.6, scale=0.5), size_features(clock, scale=0.5))
+    assert not np.array_equal(shape_features(can, scale=0.5), f)
+
+
+def test_inputs_append_shape_bins_after_the_size_bins() -> None:
+    p = np.eye(3)[[0]]
+    ext = np.array([[0.1, 0.05, 0.2]])
+    x = projection_inputs(p, None, None, top_k=1, extent_m=ext, size_scale=0.2, shape_rows=True)
+    assert x.shape == (1, 3 + 30 + 22)
+    assert np.array_equal(x[0, 3:33], size_features(ext, scale=0.2)[0])
+    assert np.array_equal(x[0, 33:], shape_features(ext, scale=0.2)[0])
