@@ -85,6 +85,8 @@ class MissionError(RuntimeError):
 
 #: Graph parameters fitted for the simulated sensor on training scenes (the file says how).
 SIMULATED_GRAPH_PROFILE = Path(__file__).resolve().parents[1] / "services" / "graph" / "profiles" / "simulated.yaml"
+#: Planner parameters for the simulated sensor: the paper's coverage range (the file says why).
+SIMULATED_PLANNER_PROFILE = Path(__file__).resolve().parents[1] / "services" / "planner" / "profiles" / "simulated.yaml"
 
 
 def config_env(args: argparse.Namespace) -> dict[str, dict[str, str]]:
@@ -146,9 +148,10 @@ def _stack_options(args: argparse.Namespace, out_dir: Path, *, scene_name: str =
 
     scenario_path, vocabulary = _scenario(args.scenario)
     env = config_env(args)
-    if args.perception == "simulated" and "graph" not in env and not os.environ.get("SCOUT_CONFIG"):
-        # The graph parameters fitted for the simulated sensor; a --config file or SCOUT_CONFIG replaces them.
-        env["graph"] = {"SCOUT_CONFIG": str(SIMULATED_GRAPH_PROFILE)}
+    if args.perception == "simulated" and not os.environ.get("SCOUT_CONFIG"):
+        # The graph and planner parameters for the simulated sensor; a --config file or SCOUT_CONFIG replaces them.
+        for service, profile in (("graph", SIMULATED_GRAPH_PROFILE), ("planner", SIMULATED_PLANNER_PROFILE)):
+            env.setdefault(service, {"SCOUT_CONFIG": str(profile)})
     # --belief / --sensor-errors, when given, by environment (which overrides a --config file's value); when not
     # given, the services' own configuration decides
     if getattr(args, "belief", None):

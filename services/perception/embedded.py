@@ -16,10 +16,10 @@ Prior adjustment (Saerens et al., Neural Computation 2002), replacing the former
   --fit-embedded``), so b is computed at start-up for any vocabulary and tau; the core publishes it as
   ``Vocabulary.label_log_prior``. f_vis and e_c stay plain unit vectors of the centred MiniLM space (D = 384).
 Learned projection (``projection.py``, DeViSE-style, default on): f = normalize(x W) + beta normalize(f_ConSE)
-  with x the crops' top-T probabilities, the SSD scores and (``size_scale`` > 0) size bins of the proposal's
-  support points, which the core hands to ``finish`` once it has denoised them, W a ridge fit on the TRAINING
-  scenes towards ConSE's own map (``assets/embedded_projection.npz``, one entry per recipe); used only with the
-  recipe it was fitted for.
+  with x the crops' top-T probabilities, the SSD scores (with the SSD expert) and (``size_scale`` > 0) size and
+  (``shape_rows``) shape bins of the proposal's support points, which the core hands to ``finish`` once it has
+  denoised them, W a ridge fit on the TRAINING scenes towards ConSE's own map (``assets/embedded_projection.npz``,
+  one entry per recipe); used only with the recipe it was fitted for.
 Crops: the box crop with ``crop_margin`` context, and the masked crop (the mask's box, non-mask pixels filled with
   the box's mean colour with ``crop_fill="mean"``, black with "zero"); both are square-padded with the same fill
   and resized to the classifier's 280 x 280. The int8 EfficientNet-Lite3 has a fixed batch of 1, so it is invoked

@@ -51,9 +51,12 @@ class PlannerConfig:
     vis_max_range: bool = True  # a ray hit beyond the robot's max_range_m does not count as seeing the node
     enclosing_boxes_occlude: bool = False  # True = paper: a shelf's box hides the objects standing inside it
     coverage_rays: int = 360  # angular resolution of the 2D line-of-sight test used for FOV(v)
-    # range of FOV(v) for coverage (S_cov and the 95% test); 0 = the camera's max range (paper). Shorter counts only
-    # floor the perception can find objects at (bench/perception.py object_recall_by_depth_m)
-    coverage_range_m: float = 0.0
+    # range of FOV(v) for coverage (S_cov and the 95% test); 0 = the camera's max range (the paper's). 2.5 m: the
+    # default `embedded` perception finds 42% of the objects in view at 2-2.5 m median depth and 26% at 2.5-3 m (train
+    # views, bench/perception.py object_recall_by_depth_m), so floor further away is not "covered"; on the 10 train
+    # scenes in closed loop SCOUT's node F1 0.661 against 0.579 with the camera's range, where 2 of 10 missions
+    # converged early (docs/results.md). The simulated sensor keeps the paper's (services/planner/profiles/).
+    coverage_range_m: float = 2.5
 
     # -- convergence ----------------------------------------------------------------------------------------------
     coverage_threshold: float = 0.95

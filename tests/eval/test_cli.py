@@ -160,3 +160,23 @@ def test_simulated_perception_gets_the_graph_parameters_fitted_for_it(tmp_path: 
     own = tmp_path / "graph.yaml"
     own.write_text("psgg: {tau: 20}\n")
     assert graph_env("--perception", "simulated", "--config", f"graph={own}")["SCOUT_CONFIG"] == str(own)
+
+
+def test_simulated_perception_keeps_the_papers_coverage_range(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from common.config import load_config
+    from scout.cli import SIMULATED_PLANNER_PROFILE, _stack_options, build_parser
+    from services.planner.config import PlannerConfig
+
+    monkeypatch.delenv("SCOUT_CONFIG", raising=False)
+    parser = build_parser()
+
+    def planner_env(*argv: str) -> dict[str, str]:
+        args = parser.parse_args(["run", "--scenario", "simple", *argv])
+        return _stack_options(args, tmp_path).extra_env.get("planner", {})
+
+    assert planner_env("--perception", "simulated")["SCOUT_CONFIG"] == str(SIMULATED_PLANNER_PROFILE)
+    assert load_config(PlannerConfig, path=str(SIMULATED_PLANNER_PROFILE)).coverage_range_m == 0.0  # the camera's
+    assert "SCOUT_CONFIG" not in planner_env("--perception", "embedded")  # the default, 2.5 m
+    own = tmp_path / "planner.yaml"
+    own.write_text("coverage_range_m: 1.0\n")
+    assert planner_env("--perception", "simulated", "--config", f"planner={own}")["SCOUT_CONFIG"] == str(own)

@@ -1,4 +1,5 @@
-"""The coverage range of FOV(v): 0 keeps the camera's range (paper); a shorter one counts only nearer floor."""
+"""The coverage range of FOV(v): 0 keeps the camera's range (paper); a shorter one (the default 2.5 m) counts only
+nearer floor."""
 
 from __future__ import annotations
 
@@ -16,9 +17,10 @@ def _mission(cfg: PlannerConfig) -> Mission:
 
 
 def test_a_shorter_coverage_range_counts_less_floor_per_view() -> None:
-    paper = _mission(PlannerConfig())
+    paper = _mission(PlannerConfig(coverage_range_m=0.0))
     near = _mission(PlannerConfig(coverage_range_m=1.5))
     assert paper.coverage.max_range_m == paper.robot.max_range_m > 1.5
+    assert _mission(PlannerConfig()).coverage.max_range_m == 2.5  # the default: where `embedded` finds objects
     assert near.coverage.max_range_m == 1.5
     x, y = float(paper.pose[0]), float(paper.pose[1])
     far_cells, near_cells = paper.coverage.observe(x, y, 0.0), near.coverage.observe(x, y, 0.0)
