@@ -83,12 +83,6 @@ class MissionError(RuntimeError):
     """A mission that could not run (services not up, planner silent)."""
 
 
-#: Graph parameters fitted for the simulated sensor on training scenes (the file says how).
-SIMULATED_GRAPH_PROFILE = Path(__file__).resolve().parents[1] / "services" / "graph" / "profiles" / "simulated.yaml"
-#: Planner parameters for the simulated sensor: the paper's coverage range (the file says why).
-SIMULATED_PLANNER_PROFILE = Path(__file__).resolve().parents[1] / "services" / "planner" / "profiles" / "simulated.yaml"
-
-
 def config_env(args: argparse.Namespace) -> dict[str, dict[str, str]]:
     """Check ``--config [SERVICE=]PATH`` and an inherited ``SCOUT_CONFIG`` now (the file must exist and parse),
     and return the per-service ``SCOUT_CONFIG`` for the services; raises ``ConfigError`` naming the file."""
@@ -144,14 +138,14 @@ def resume_source(args: argparse.Namespace, out_dir: Path, *, scene: str) -> Pat
 
 def _stack_options(args: argparse.Namespace, out_dir: Path, *, scene_name: str = "",
                    resume_from: Path | None = None) -> Any:
-    from scout.stack import StackOptions
+    from scout.stack import StackOptions, perception_profiles
 
     scenario_path, vocabulary = _scenario(args.scenario)
     env = config_env(args)
-    if args.perception == "simulated" and not os.environ.get("SCOUT_CONFIG"):
+    if not os.environ.get("SCOUT_CONFIG"):
         # The graph and planner parameters for the simulated sensor; a --config file or SCOUT_CONFIG replaces them.
-        for service, profile in (("graph", SIMULATED_GRAPH_PROFILE), ("planner", SIMULATED_PLANNER_PROFILE)):
-            env.setdefault(service, {"SCOUT_CONFIG": str(profile)})
+        for service, profile in perception_profiles(args.perception).items():
+            env.setdefault(service, profile)
     # --belief / --sensor-errors, when given, by environment (which overrides a --config file's value); when not
     # given, the services' own configuration decides
     if getattr(args, "belief", None):

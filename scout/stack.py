@@ -35,6 +35,21 @@ log = logging.getLogger("scout.stack")
 #: Where a stack that starts its own hub writes the hub's endpoint, in its output folder (one line).
 ENDPOINT_FILE = "endpoint.txt"
 
+_SERVICES_DIR = Path(__file__).resolve().parents[1] / "services"
+#: Graph parameters fitted for the simulated sensor on training scenes (the file says how).
+SIMULATED_GRAPH_PROFILE = _SERVICES_DIR / "graph" / "profiles" / "simulated.yaml"
+#: Planner parameters for the simulated sensor: the paper's coverage range (the file says why).
+SIMULATED_PLANNER_PROFILE = _SERVICES_DIR / "planner" / "profiles" / "simulated.yaml"
+
+
+def perception_profiles(perception: str) -> dict[str, dict[str, str]]:
+    """Per service, the ``SCOUT_CONFIG`` of the parameters fitted for this perception backend: the graph's and the
+    planner's profile for ``simulated``, none otherwise (their defaults are fitted for ``embedded``)."""
+    if perception != "simulated":
+        return {}
+    return {"graph": {"SCOUT_CONFIG": str(SIMULATED_GRAPH_PROFILE)},
+            "planner": {"SCOUT_CONFIG": str(SIMULATED_PLANNER_PROFILE)}}
+
 
 def bus_limits_env(scenario_path: Path, sim_env: dict[str, str] | None = None) -> dict[str, str]:
     """The services' image payload limits from the camera (``BusConfig.max_image_*``): the scene's, or the sim's

@@ -11,6 +11,7 @@ sampling of the planner's lattice, facing the room's centre), the first robot at
 from __future__ import annotations
 
 import math
+import os
 import queue
 import time
 import uuid
@@ -24,7 +25,7 @@ from common import keys as K
 from common.bus import BusConfig, Node, free_port
 from common.messages import Goal, GroundTruth, MissionCommand, MissionStatus, SceneGraph
 from scout.launcher import ServiceSpec, Supervisor
-from scout.stack import bus_limits_env
+from scout.stack import bus_limits_env, perception_profiles
 
 
 def robot_names(n: int) -> list[str]:
@@ -101,6 +102,8 @@ class TeamOptions:
 def team_specs(opts: TeamOptions, endpoint: str, starts: list[tuple[float, float, float]]) -> list[ServiceSpec]:
     """The processes of a team: per robot sim, perception and planner; one graph (the first robot's) for all."""
     names = robot_names(opts.robots)
+    # the graph's and planner's parameters for this perception, as `scout run` gives them (SCOUT_CONFIG replaces)
+    profiles = {} if os.environ.get("SCOUT_CONFIG") else perception_profiles(opts.perception)
     specs = []
     for k, robot in enumerate(names):
         mates = ",".join(r for r in names if r != robot)
@@ -117,12 +120,12 @@ def team_specs(opts: TeamOptions, endpoint: str, starts: list[tuple[float, float
                       "SCOUT_SEED": str(opts.seed)}
         if opts.sensor_errors:
             perception["SCOUT_SENSOR_ERRORS"] = opts.sensor_errors
-        planner = {"SCOUT_TEAM": mates, **opts.planner_env}
+        planner = {**profiles.get("planner", {}), "SCOUT_TEAM": mates, **opts.planner_env}
         specs.append(ServiceSpec(name=f"sim-{robot}", module="services.sim", env={**bus, **sim}))
         specs.append(ServiceSpec(name=f"perception-{robot}", module="services.perception", env={**bus, **perception}))
         specs.append(ServiceSpec(name=f"planner-{robot}", module="services.planner", env={**bus, **planner}))
         if k == 0:
-            graph = {"SCOUT_TEAM": mates}
+            graph = {**profiles.get("graph", {}), "SCOUT_TEAM": mates}
             if opts.belief:
                 graph["SCOUT_PSGG__BELIEF"] = opts.belief
             specs.append(ServiceSpec(name="graph", module="services.graph", env={**bus, **graph}))

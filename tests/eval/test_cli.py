@@ -142,7 +142,8 @@ def test_config_files_go_to_every_service_or_to_one(tmp_path: Path, monkeypatch:
 def test_simulated_perception_gets_the_graph_parameters_fitted_for_it(tmp_path: Path,
                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     from common.config import load_config
-    from scout.cli import SIMULATED_GRAPH_PROFILE, _stack_options, build_parser
+    from scout.cli import _stack_options, build_parser
+    from scout.stack import SIMULATED_GRAPH_PROFILE
     from services.graph.config import GraphConfig
     from services.graph.params import PsggParams
 
@@ -164,7 +165,8 @@ def test_simulated_perception_gets_the_graph_parameters_fitted_for_it(tmp_path: 
 
 def test_simulated_perception_keeps_the_papers_coverage_range(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from common.config import load_config
-    from scout.cli import SIMULATED_PLANNER_PROFILE, _stack_options, build_parser
+    from scout.cli import _stack_options, build_parser
+    from scout.stack import SIMULATED_PLANNER_PROFILE
     from services.planner.config import PlannerConfig
 
     monkeypatch.delenv("SCOUT_CONFIG", raising=False)

@@ -6,8 +6,11 @@ from __future__ import annotations
 import uuid
 from pathlib import Path
 
+import pytest
+
 from scout.cli import _scenario
-from scout.team import TeamOptions, distinct_views, run_team, team_starts
+from scout.stack import SIMULATED_GRAPH_PROFILE, SIMULATED_PLANNER_PROFILE
+from scout.team import TeamOptions, distinct_views, run_team, team_specs, team_starts
 from services.sim.scenario import load_scenario
 
 
@@ -18,6 +21,21 @@ def test_team_starts_are_apart_and_the_first_is_the_scenes() -> None:
     assert three[0] == (robot.start_x_m, robot.start_y_m, robot.start_yaw_rad)
     xy = [(x, y) for x, y, _ in three]
     assert all(((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2) ** 0.5 > 1.0 for i, a in enumerate(xy) for b in xy[i + 1:])
+
+
+def test_a_simulated_team_gets_the_parameters_fitted_for_the_simulated_sensor(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("SCOUT_CONFIG", raising=False)
+    path, vocabulary = _scenario("simple")
+
+    def configs(perception: str) -> dict[str, str | None]:
+        opts = TeamOptions(scenario_path=path, vocabulary=vocabulary, robots=2, perception=perception)
+        specs = team_specs(opts, "tcp/127.0.0.1:7447", team_starts(path, 2))
+        return {s.name: s.env.get("SCOUT_CONFIG") for s in specs if not s.name.startswith(("sim", "perception"))}
+
+    assert configs("simulated") == {"graph": str(SIMULATED_GRAPH_PROFILE),
+                                    "planner-robot0": str(SIMULATED_PLANNER_PROFILE),
+                                    "planner-robot1": str(SIMULATED_PLANNER_PROFILE)}
+    assert configs("embedded") == {"graph": None, "planner-robot0": None, "planner-robot1": None}
 
 
 def test_two_robots_feed_one_graph_and_take_different_views(tmp_path: Path) -> None:
