@@ -79,33 +79,37 @@ def support_extent(points_world: np.ndarray) -> np.ndarray:
     return np.maximum(hi - lo, 1e-3).astype(np.float32)
 
 
-def size_features(extent_m: np.ndarray, *, scale: float) -> np.ndarray:
-    """(n, SIZE_FEATURES): one-hot log-size bins of (height, smaller, larger horizontal extent), times ``scale``
-    (the horizontal pair sorted, so a turned object keeps its features)."""
+def _log_extents(extent_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(log height, log horizontal extents sorted ascending) of (n, 3) extents in metres."""
     e = np.log(np.maximum(np.atleast_2d(np.asarray(extent_m, dtype=np.float64)), 1e-3))
     if e.shape[1] != 3:
         raise ValueError(f"extents must be (n, 3) metres per world axis, got shape {e.shape}")
-    edges = np.log(np.array(SIZE_EDGES_M))
-    horizontal = np.sort(e[:, :2], axis=1)
-    out = np.zeros((len(e), SIZE_FEATURES), np.float32)
-    for part, v in enumerate((e[:, 2], horizontal[:, 0], horizontal[:, 1])):
+    return e[:, 2], np.sort(e[:, :2], axis=1)
+
+
+def _one_hot_bins(parts: tuple[np.ndarray, ...], edges: np.ndarray, *, width: int, scale: float) -> np.ndarray:
+    """(n, width): for each part, ``scale`` in the bin of ``edges`` its value falls in (len(edges) + 1 bins each)."""
+    out = np.zeros((len(parts[0]), width), np.float32)
+    for part, v in enumerate(parts):
         out[np.arange(len(v)), part * (len(edges) + 1) + np.digitize(v, edges)] = scale
     return out
+
+
+def size_features(extent_m: np.ndarray, *, scale: float) -> np.ndarray:
+    """(n, SIZE_FEATURES): one-hot log-size bins of (height, smaller, larger horizontal extent), times ``scale``
+    (the horizontal pair sorted, so a turned object keeps its features)."""
+    height, horizontal = _log_extents(extent_m)
+    return _one_hot_bins((height, horizontal[:, 0], horizontal[:, 1]), np.log(np.array(SIZE_EDGES_M)),
+                         width=SIZE_FEATURES, scale=scale)
 
 
 def shape_features(extent_m: np.ndarray, *, scale: float) -> np.ndarray:
     """(n, SHAPE_FEATURES): one-hot log-ratio bins of height / larger and smaller / larger horizontal extent,
     times ``scale``; unchanged when the object is scaled or turned."""
-    e = np.log(np.maximum(np.atleast_2d(np.asarray(extent_m, dtype=np.float64)), 1e-3))
-    if e.shape[1] != 3:
-        raise ValueError(f"extents must be (n, 3) metres per world axis, got shape {e.shape}")
-    edges = np.log(np.array(SHAPE_EDGES))
-    horizontal = np.sort(e[:, :2], axis=1)
-    out = np.zeros((len(e), SHAPE_FEATURES), np.float32)
+    height, horizontal = _log_extents(extent_m)
     # (rounded so that a ratio on a bin edge falls in one bin whatever the object's scale)
-    for part, v in enumerate((e[:, 2] - horizontal[:, 1], horizontal[:, 0] - horizontal[:, 1])):
-        out[np.arange(len(v)), part * (len(edges) + 1) + np.digitize(np.round(v, 9), edges)] = scale
-    return out
+    ratios = (np.round(height - horizontal[:, 1], 9), np.round(horizontal[:, 0] - horizontal[:, 1], 9))
+    return _one_hot_bins(ratios, np.log(np.array(SHAPE_EDGES)), width=SHAPE_FEATURES, scale=scale)
 
 
 def size_rows(extent_m: np.ndarray, *, scale: float, shape_rows: bool) -> np.ndarray:
