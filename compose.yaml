@@ -75,6 +75,7 @@ services:
     environment:
       <<: *bus-env
       SCOUT_STATE_DIR: /data/out/graph-state
+      SCOUT_CONFIG: ${SCOUT_GRAPH_CONFIG:-}     # empty: the defaults (fitted for embedded); docs/deployment.md
     volumes: [*data]
     healthcheck: {<<: *health, test: ["CMD", "python", "deploy/healthcheck.py", "graph"]}
 
@@ -85,6 +86,7 @@ services:
     environment:
       <<: *bus-env
       SCOUT_STATE_DIR: /data/out/state/planner  # a restarted planner resumes the running mission
+      SCOUT_CONFIG: ${SCOUT_PLANNER_CONFIG:-}   # empty: the defaults (fitted for embedded); docs/deployment.md
     volumes: [*data]
     healthcheck: {<<: *health, test: ["CMD", "python", "deploy/healthcheck.py", "planner"]}
 

@@ -62,3 +62,22 @@ def test_compose_services_name_real_modules_and_groups() -> None:
             assert importlib.util.find_spec(cmd[2]) is not None, cmd
         else:
             assert cmd[0] == "scout"
+
+
+def test_compose_can_give_graph_and_planner_the_simulated_profiles() -> None:
+    """compose passes SCOUT_GRAPH_CONFIG / SCOUT_PLANNER_CONFIG through (docs/deployment.md); unset, the services
+    read an empty SCOUT_CONFIG as none and keep their defaults."""
+    from common.config import load_config
+    from scout.stack import SIMULATED_GRAPH_PROFILE, SIMULATED_PLANNER_PROFILE
+    from services.graph.config import GraphConfig
+    from services.planner.config import PlannerConfig
+
+    services = yaml.safe_load((ROOT / "compose.yaml").read_text())["services"]
+    assert services["graph"]["environment"]["SCOUT_CONFIG"] == "${SCOUT_GRAPH_CONFIG:-}"
+    assert services["planner"]["environment"]["SCOUT_CONFIG"] == "${SCOUT_PLANNER_CONFIG:-}"
+    deployment = (ROOT / "docs" / "deployment.md").read_text()
+    for profile in (SIMULATED_GRAPH_PROFILE, SIMULATED_PLANNER_PROFILE):
+        assert str(profile.relative_to(ROOT)) in deployment  # the path the docs give, inside the image's /app
+    assert load_config(PlannerConfig, env={"SCOUT_CONFIG": ""}) == PlannerConfig()
+    assert load_config(GraphConfig, env={"SCOUT_CONFIG": ""}) == GraphConfig()
+    assert load_config(PlannerConfig, env={"SCOUT_CONFIG": str(SIMULATED_PLANNER_PROFILE)}).coverage_range_m == 0.0

@@ -106,7 +106,8 @@ def test_each_service_is_a_client_of_the_router_and_names_real_config_fields(nam
                       if n.lower() == f"{name}config" and dataclasses.is_dataclass(c)]
         fields = {f.name for f in dataclasses.fields(cfg_cls)}
         for var in env:
-            if not var.startswith("SCOUT_BUS__"):
+            # SCOUT_CONFIG names the config file (common.config), not a field
+            if not var.startswith("SCOUT_BUS__") and var != "SCOUT_CONFIG":
                 assert var.removeprefix("SCOUT_").lower() in fields, f"{name}: {var} is not a {cfg_cls.__name__} field"
     if name == "mission":
         cmd = SERVICES[name]["command"]
