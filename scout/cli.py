@@ -142,10 +142,9 @@ def _stack_options(args: argparse.Namespace, out_dir: Path, *, scene_name: str =
 
     scenario_path, vocabulary = _scenario(args.scenario)
     env = config_env(args)
-    if not os.environ.get("SCOUT_CONFIG"):
-        # The graph and planner parameters for the simulated sensor; a --config file or SCOUT_CONFIG replaces them.
-        for service, profile in perception_profiles(args.perception).items():
-            env.setdefault(service, profile)
+    # The graph and planner parameters for the simulated sensor; a --config file or SCOUT_CONFIG replaces them.
+    for service, profile in perception_profiles(args.perception).items():
+        env.setdefault(service, profile)
     # --belief / --sensor-errors, when given, by environment (which overrides a --config file's value); when not
     # given, the services' own configuration decides
     if getattr(args, "belief", None):

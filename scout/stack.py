@@ -15,10 +15,11 @@ The services it starts keep their state (for a restart after a crash) in a folde
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -42,10 +43,11 @@ SIMULATED_GRAPH_PROFILE = _SERVICES_DIR / "graph" / "profiles" / "simulated.yaml
 SIMULATED_PLANNER_PROFILE = _SERVICES_DIR / "planner" / "profiles" / "simulated.yaml"
 
 
-def perception_profiles(perception: str) -> dict[str, dict[str, str]]:
+def perception_profiles(perception: str, *, env: Mapping[str, str] | None = None) -> dict[str, dict[str, str]]:
     """Per service, the ``SCOUT_CONFIG`` of the parameters fitted for this perception backend: the graph's and the
-    planner's profile for ``simulated``, none otherwise (their defaults are fitted for ``embedded``)."""
-    if perception != "simulated":
+    planner's profile for ``simulated``, none otherwise (their defaults are fitted for ``embedded``) and none when
+    ``env`` (default: this process's environment) names a ``SCOUT_CONFIG`` of its own, which every service takes."""
+    if perception != "simulated" or (os.environ if env is None else env).get("SCOUT_CONFIG"):
         return {}
     return {"graph": {"SCOUT_CONFIG": str(SIMULATED_GRAPH_PROFILE)},
             "planner": {"SCOUT_CONFIG": str(SIMULATED_PLANNER_PROFILE)}}

@@ -11,7 +11,6 @@ sampling of the planner's lattice, facing the room's centre), the first robot at
 from __future__ import annotations
 
 import math
-import os
 import queue
 import time
 import uuid
@@ -102,8 +101,7 @@ class TeamOptions:
 def team_specs(opts: TeamOptions, endpoint: str, starts: list[tuple[float, float, float]]) -> list[ServiceSpec]:
     """The processes of a team: per robot sim, perception and planner; one graph (the first robot's) for all."""
     names = robot_names(opts.robots)
-    # the graph's and planner's parameters for this perception, as `scout run` gives them (SCOUT_CONFIG replaces)
-    profiles = {} if os.environ.get("SCOUT_CONFIG") else perception_profiles(opts.perception)
+    profiles = perception_profiles(opts.perception)  # the graph's and planner's parameters, as `scout run` gives them
     specs = []
     for k, robot in enumerate(names):
         mates = ",".join(r for r in names if r != robot)

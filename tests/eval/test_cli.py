@@ -139,46 +139,43 @@ def test_config_files_go_to_every_service_or_to_one(tmp_path: Path, monkeypatch:
         config_env(argparse.Namespace(config=[str(common_file)], connect="tcp/10.0.0.1:7447"))
 
 
+def _service_env(tmp_path: Path, service: str, *argv: str) -> dict[str, str]:
+    """The extra environment ``scout run <argv>`` gives ``service``."""
+    from scout.cli import _stack_options, build_parser
+
+    args = build_parser().parse_args(["run", "--scenario", "simple", *argv])
+    return _stack_options(args, tmp_path).extra_env.get(service, {})
+
+
 def test_simulated_perception_gets_the_graph_parameters_fitted_for_it(tmp_path: Path,
                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     from common.config import load_config
-    from scout.cli import _stack_options, build_parser
     from scout.stack import SIMULATED_GRAPH_PROFILE
     from services.graph.config import GraphConfig
     from services.graph.params import PsggParams
 
     monkeypatch.delenv("SCOUT_CONFIG", raising=False)
-    parser = build_parser()
-
-    def graph_env(*argv: str) -> dict[str, str]:
-        args = parser.parse_args(["run", "--scenario", "simple", *argv])
-        return _stack_options(args, tmp_path).extra_env.get("graph", {})
-
-    assert graph_env("--perception", "simulated")["SCOUT_CONFIG"] == str(SIMULATED_GRAPH_PROFILE)
+    assert _service_env(tmp_path, "graph", "--perception", "simulated")["SCOUT_CONFIG"] == str(SIMULATED_GRAPH_PROFILE)
     fitted = load_config(GraphConfig, path=str(SIMULATED_GRAPH_PROFILE)).psgg
     assert fitted.merge_fragment_with_existence and not PsggParams().merge_fragment_with_existence
-    assert "SCOUT_CONFIG" not in graph_env("--perception", "embedded")
+    assert "SCOUT_CONFIG" not in _service_env(tmp_path, "graph", "--perception", "embedded")
     own = tmp_path / "graph.yaml"
     own.write_text("psgg: {tau: 20}\n")
-    assert graph_env("--perception", "simulated", "--config", f"graph={own}")["SCOUT_CONFIG"] == str(own)
+    assert _service_env(tmp_path, "graph", "--perception", "simulated",
+                        "--config", f"graph={own}")["SCOUT_CONFIG"] == str(own)
 
 
 def test_simulated_perception_keeps_the_papers_coverage_range(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from common.config import load_config
-    from scout.cli import _stack_options, build_parser
     from scout.stack import SIMULATED_PLANNER_PROFILE
     from services.planner.config import PlannerConfig
 
     monkeypatch.delenv("SCOUT_CONFIG", raising=False)
-    parser = build_parser()
-
-    def planner_env(*argv: str) -> dict[str, str]:
-        args = parser.parse_args(["run", "--scenario", "simple", *argv])
-        return _stack_options(args, tmp_path).extra_env.get("planner", {})
-
-    assert planner_env("--perception", "simulated")["SCOUT_CONFIG"] == str(SIMULATED_PLANNER_PROFILE)
+    planner = _service_env(tmp_path, "planner", "--perception", "simulated")
+    assert planner["SCOUT_CONFIG"] == str(SIMULATED_PLANNER_PROFILE)
     assert load_config(PlannerConfig, path=str(SIMULATED_PLANNER_PROFILE)).coverage_range_m == 0.0  # the camera's
-    assert "SCOUT_CONFIG" not in planner_env("--perception", "embedded")  # the default, 2.5 m
+    assert "SCOUT_CONFIG" not in _service_env(tmp_path, "planner", "--perception", "embedded")  # the default, 2.5 m
     own = tmp_path / "planner.yaml"
     own.write_text("coverage_range_m: 1.0\n")
-    assert planner_env("--perception", "simulated", "--config", f"planner={own}")["SCOUT_CONFIG"] == str(own)
+    assert _service_env(tmp_path, "planner", "--perception", "simulated",
+                        "--config", f"planner={own}")["SCOUT_CONFIG"] == str(own)

@@ -36,6 +36,8 @@ def test_a_simulated_team_gets_the_parameters_fitted_for_the_simulated_sensor(mo
                                     "planner-robot0": str(SIMULATED_PLANNER_PROFILE),
                                     "planner-robot1": str(SIMULATED_PLANNER_PROFILE)}
     assert configs("embedded") == {"graph": None, "planner-robot0": None, "planner-robot1": None}
+    monkeypatch.setenv("SCOUT_CONFIG", "own.yaml")  # a config of one's own: every service reads it, no profile
+    assert configs("simulated") == {"graph": None, "planner-robot0": None, "planner-robot1": None}
 
 
 def test_two_robots_feed_one_graph_and_take_different_views(tmp_path: Path) -> None:
