@@ -15,20 +15,22 @@ DEFAULT_FUSION_WEIGHT = {"embedded": 0.75, "openvocab": 0.5, "simulated": 0.5}
 
 #: Calibrated temperature tau of q(c) = softmax(tau cos(f_vis, e_c) + b_c) per backend: temperature scaling (Guo et
 #: al. 2017, minimum NLL of the true label) on matched instances of rendered frames of the TRAIN suite.
-#: embedded: 11.92 for the default recipe (no SSD expert, both crops w = 0.75), fitted jointly with its prior
+#: embedded: 11.82 for the default recipe (no SSD expert, both crops w = 0.75), fitted jointly with its prior
 #: adjustment b(tau) on the cross-fitted f of the learned projection (lam 10 / blend 0.75 / size and shape rows
 #: 0.4; no hubness coordinate, mean-filled crops, target prior = train label share ** 0.5) by `bench/perception.py
-#: --fit-embedded <train frames> --set ssd_expert_weight=0` on the train suite with object sizes varied (`scout
-#: scenes generate --suite train --size-jitter 0.25`), 20 scenes x 10 random views, 1,350 matched instances
-#: (output: docs/data/fit_embedded_train_no_ssd.txt). The fallback of recipes without a tau of their own.
+#: --fit-embedded <train frames>` on the train suite with object sizes varied (`scout
+#: scenes generate --suite train --size-jitter 0.25`), 20 scenes x 10 random views, 1,364 matched instances of
+#: the segmentation with the board rule (structures.board_members; output: docs/data/fit_embedded_train_boards.txt).
+#: The fallback of recipes without a tau of their own.
 #: simulated: 26.67 on 2,300 instances of the first 10 train scenes x 20 views (`bench/perception.py
 #: --calibrate`, docs/data/calibrate_train.txt). openvocab uses the CLIP model's own logit scale instead.
-DEFAULT_TAU = {"embedded": 11.92, "simulated": 26.67}
+DEFAULT_TAU = {"embedded": 11.82, "simulated": 26.67}
 #: embedded's other recipes have their own projection, b and tau, fitted the same way on the same frames
-#: (docs/data/fit_embedded_train.txt with the SSD expert, ..._fast.txt crop only), keyed by (ssd_expert_weight,
+#: (docs/data/fit_embedded_train.txt with the SSD expert, ..._fast.txt crop only; both on the segmentation before
+#: the board rule, which changes few proposals), keyed by (ssd_expert_weight,
 #: fusion_weight_crop): with ``tau`` unset, choosing the recipe's two settings is enough. Any other recipe gets
 #: DEFAULT_TAU["embedded"].
-EMBEDDED_RECIPE_TAU = {(0.0, 0.75): 11.92, (0.5, 0.75): 11.53, (0.0, 1.0): 10.72}
+EMBEDDED_RECIPE_TAU = {(0.0, 0.75): 11.82, (0.5, 0.75): 11.53, (0.0, 1.0): 10.72}
 
 
 def resolve_tau(cfg: PerceptionConfig, *, model_logit_scale: float | None = None) -> float:
@@ -80,7 +82,7 @@ def build_perceiver(cfg: PerceptionConfig, *, encoder: MiniLMEncoder | None = No
     ssd = SSDDetector(score_threshold=cfg.ssd_score_threshold) if cfg.use_ssd else None
     proposer = DepthProposer(min_mask_pixels=cfg.min_mask_pixels, max_instance_extent_m=cfg.max_instance_extent_m,
                              max_depth_m=cfg.max_depth_m, ssd=ssd, propose_structures=cfg.propose_structures,
-                             drop_wall_fragments=cfg.drop_wall_fragments)
+                             drop_wall_fragments=cfg.drop_wall_fragments, split_panels=cfg.split_panels)
     emb = ConSEEmbedder(encoder=encoder, top_k=cfg.conse_top_k, center=cfg.center_text_space,
                         crop_margin=cfg.crop_margin, crop_fill=cfg.crop_fill, prompt_templates=cfg.prompt_templates,
                         prior_adjust=cfg.prior_adjust, prior_power=cfg.prior_power, ssd_weight=cfg.ssd_expert_weight,

@@ -104,6 +104,10 @@ class PerceptionConfig:
     max_instance_extent_m: float = 0.9
     #: Drop proposals that are fragments of large vertical planes (walls), see embedded.vertical_plane_fragment.
     drop_wall_fragments: bool = True
+    #: Split a piece too large for an object at its vertical planes (objects against a panel or wall, panels.py).
+    #: Off: in single views it finds 0.712 of the train objects instead of 0.636, but it lowered SCOUT's closed loop
+    #: on train (docs/perception.md "Objects against panels"); the projection was not fitted on its proposals.
+    split_panels: bool = False
     #: Label-side calibration of the embedded ConSE: prompt templates for every text (CLIP's zero-shot recipe).
     prompt_templates: bool = False
     #: Image-side calibration from the stored visual prior: none | mean (subtract mu_vis) | prior (p / pbar).

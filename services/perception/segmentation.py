@@ -27,7 +27,11 @@ Issue 14 (segmentation gaps; every threshold chosen on the train suite's cached 
     was removed as floor) seeds a structure whose prism holds its rim;
   - wall pieces at the floor or at corners have mixed normals there: with ``refine_walls`` planarity is point
     distance and the plane is refitted to all its pixels before the wall tests;
-  - pieces joined by a thin part that the depth edges cut away (a lamp's stem) are merged (``join_thin_links``).
+  - pieces joined by a thin part that the depth edges cut away (a lamp's stem) are merged (``join_thin_links``);
+  - a structure's seed narrower than half its widest seed and above another seed is the top of an object standing
+    on that board, not a board (``structures.board_members``);
+  - optionally (``split_panels``, off), a piece too large for an object loses the pixels of its largest vertical
+    planes, and what is left may be objects that stood against a panel or wall without a depth jump (``panels.py``).
 """
 
 from __future__ import annotations
@@ -63,6 +67,7 @@ from .depth_geometry import (  # noqa: F401
     support_plane_heights,
     vertical_plane_fragment,
 )
+from .panels import split_at_vertical_planes
 from .structures import (  # noqa: F401
     LOW_MARGIN_M,
     LOW_STEP_M,
@@ -87,13 +92,14 @@ class DepthProposer:
                  ssd: SSDDetector | None = None, propose_structures: bool = True,
                  drop_wall_fragments: bool = True, propose_low_structures: bool = True,
                  find_top_boards: bool = True, merge_panels: bool = True, refine_walls: bool = True,
-                 join_links: bool = True) -> None:
+                 join_links: bool = True, split_panels: bool = False) -> None:
         self.propose_structures = propose_structures
         self.propose_low_structures = propose_low_structures
         self.find_top_boards = find_top_boards
         self.merge_panels = merge_panels
         self.refine_walls = refine_walls
         self.join_links = join_links
+        self.split_panels = split_panels
         self.drop_wall_fragments = drop_wall_fragments
         self.min_mask_pixels = min_mask_pixels
         self.max_extent_m = max_instance_extent_m
@@ -129,17 +135,20 @@ class DepthProposer:
             x, y, w, h = (int(stats[c, i]) for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
                                                       cv2.CC_STAT_HEIGHT))
             sub = comp[y: y + h, x: x + w] == c
-            pts = P[y: y + h, x: x + w][sub]
-            lo, hi = np.percentile(pts, [2, 98], axis=0)
-            if np.any(hi - lo > self.max_extent_m):
-                continue
             mask = np.zeros_like(valid)
             mask[y: y + h, x: x + w] = sub
-            if self.drop_wall_fragments and vertical_plane_fragment(
-                    P, N, valid, mask, cam_xyz=cam_xyz, max_extent_m=self.max_extent_m, refine=self.refine_walls,
-                    box=(x, y, x + w, y + h)):
-                continue
-            out.append(Proposal(box_xyxy=(x, y, x + w, y + h), score=1.0, mask=mask))
+            pieces = [(mask, (x, y, x + w, y + h))]
+            if self._too_large(P[y: y + h, x: x + w][sub]):
+                # too large for an object: a panel or wall, maybe with objects standing against it (panels.py)
+                parts = split_at_vertical_planes(P, N, mask, (x, y, x + w, y + h), min_pixels=self.min_mask_pixels) \
+                    if self.split_panels else []
+                pieces = [(m, b) for m in parts if (b := mask_bbox(m)) is not None]
+            for piece, box in pieces:
+                if self.drop_wall_fragments and vertical_plane_fragment(
+                        P, N, valid, piece, cam_xyz=cam_xyz, max_extent_m=self.max_extent_m,
+                        refine=self.refine_walls, box=box):
+                    continue
+                out.append(Proposal(box_xyxy=box, score=1.0, mask=piece))
         if self.join_links:
             out = join_thin_links(P, valid & ~support, out)
         if self.ssd is not None:
@@ -154,6 +163,11 @@ class DepthProposer:
                                                       floor_z=min(planes), min_seed_px=self.min_mask_pixels)
             out = [p for p in out if not p.extras.get("absorbed")] + structures
         return out
+
+    def _too_large(self, pts: np.ndarray) -> bool:
+        """Whether (n, 3) points spread beyond ``max_instance_extent_m`` on some axis (2-98 percentile)."""
+        lo, hi = np.percentile(pts, [2, 98], axis=0)
+        return bool(np.any(hi - lo > self.max_extent_m))
 
     def _ssd_proposals(self, frame: Frame, depth: np.ndarray, free: np.ndarray,
                        existing: list[Proposal]) -> list[Proposal]:

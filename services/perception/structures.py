@@ -63,7 +63,8 @@ def structure_proposals(P: np.ndarray, *, valid: np.ndarray, plane_px: np.ndarra
         boxes.append((lo - STRUCT_MARGIN_M, hi + STRUCT_MARGIN_M, float(np.percentile(pts[:, 2], 98))))
     out: list[Proposal] = []
     # union of seeds with overlapping footprints (a shelf's boards, seen apart through its openings)
-    for members in overlapping_groups([(b[0], b[1]) for b in boxes]):
+    for group in overlapping_groups([(b[0], b[1]) for b in boxes]):
+        members = board_members(group, boxes)
         lo = np.min([boxes[i][0] for i in members], axis=0)
         hi = np.max([boxes[i][1] for i in members], axis=0)
         in_group = np.isin(comp, [seeds[i] for i in members])
@@ -140,7 +141,8 @@ def low_structure_proposals(P: np.ndarray, *, up: np.ndarray, valid: np.ndarray,
         lo, hi = np.percentile(pts[:, :2], [0.5, 99.5], axis=0)
         boxes.append((lo - LOW_MARGIN_M, hi + LOW_MARGIN_M, top))
     out: list[Proposal] = []
-    for members in overlapping_groups([(b[0], b[1]) for b in boxes]):
+    for group in overlapping_groups([(b[0], b[1]) for b in boxes]):
+        members = board_members(group, boxes)
         lo = np.min([boxes[i][0] for i in members], axis=0)
         hi = np.max([boxes[i][1] for i in members], axis=0)
         top = max(boxes[i][2] for i in members)
@@ -212,6 +214,22 @@ def top_board_height(heights: np.ndarray, *, above: float, bin_m: float = 0.01) 
         return None
     b = int(ok[-1])
     return float(h[(idx == b) | (idx == b + 1)].mean())
+
+
+#: a seed narrower than this share of its group's widest seed, above another of its seeds, is the top of an object
+#: standing on that board (a lying cereal box on a table), not a board of the structure
+BOARD_SPAN_SHARE = 0.5
+
+
+def board_members(group: Sequence[int], boxes: Sequence[tuple[np.ndarray, np.ndarray, float]]) -> list[int]:
+    """The seeds of ``group`` (indices into ``boxes``: xy footprint lo, hi and top height) that are the structure's
+    boards: all but those whose larger footprint side is below BOARD_SPAN_SHARE of the group's widest seed's and
+    whose top lies above another seed's (issue 14: a lying box's top, a support plane itself, became a board 7 cm
+    above the table top, and every object on the table then "spanned two boards" and was merged into the table)."""
+    span = {i: float(np.max(boxes[i][1] - boxes[i][0])) for i in group}
+    widest = max(span.values())
+    lowest = min(boxes[i][2] for i in group)
+    return [i for i in group if span[i] >= BOARD_SPAN_SHARE * widest or boxes[i][2] <= lowest + PLANE_TOL_M]
 
 
 def overlapping_groups(boxes: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[list[int]]:

@@ -70,7 +70,7 @@ def test_embedded_faster_recipes_get_their_own_fitted_tau() -> None:
     crop_only = PerceptionConfig(backend="embedded", ssd_expert_weight=0.0, fusion_weight_crop=1.0)
     with_ssd = PerceptionConfig(backend="embedded", ssd_expert_weight=0.5)
     assert resolve_tau(crop_only) == pytest.approx(10.72) and resolve_tau(with_ssd) == pytest.approx(11.53)
-    assert resolve_tau(PerceptionConfig(backend="embedded")) == pytest.approx(11.92)  # the default: no SSD
+    assert resolve_tau(PerceptionConfig(backend="embedded")) == pytest.approx(11.82)  # the default: no SSD
     assert resolve_tau(dataclasses.replace(crop_only, tau=5.0)) == 5.0  # an explicit tau still wins
     odd = PerceptionConfig(backend="embedded", ssd_expert_weight=0.25)  # a recipe nothing was fitted for
     assert resolve_tau(odd) == DEFAULT_TAU["embedded"]

@@ -1,18 +1,23 @@
 """Segmentation gaps of the embedded backend (issue 14): trays on the floor, a shelf's top compartment, wall
-pieces at the floor, lamps cut at their stems. Frames are built by hand from boxes (``synthetic.render_boxes``)."""
+pieces at the floor, lamps cut at their stems, objects against a wall, a box's top on a table. Frames are built by
+hand from boxes (``synthetic.render_boxes``)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from services.perception.core import mask_bbox
+from services.perception.panels import split_at_vertical_planes
 from services.perception.segmentation import (
     DepthProposer,
     coplanar_panel,
     normals_from_points,
     piece_rows,
+    point_map,
     top_board_height,
     vertical_plane_fragment,
 )
+from services.perception.structures import board_members
 from services.perception.synthetic import Box, synthetic_frame
 from services.perception.text import l2_normalize
 
@@ -178,3 +183,38 @@ def test_piece_rows_index_only_the_box_window() -> None:
     assert np.array_equal(piece_rows(A, piece, (4, 3, 12, 10)), A[piece])
     assert np.array_equal(piece_rows(A[..., 0], piece, None), A[..., 0][piece])
     assert len(piece_rows(A, piece, (5, 3, 12, 10))) == 3  # a box that cuts the piece drops its pixels
+
+
+def test_an_object_standing_against_the_wall_is_split_from_it_and_the_wall_leaves_no_pieces() -> None:
+    # the box touches the wall (x1 = 3.0): its side face, seen from the camera at y = 0, meets the wall without a
+    # depth jump, so box and wall were one piece, wider than an object may be, and both were dropped. (A box seen
+    # only face-on is flat like the wall: it stays lost, see panels.py.)
+    thing = Box((2.84, 0.6, 0.0), (3.0, 0.76, 0.22), 1, (200, 60, 40))
+    frame, _ = synthetic_frame(boxes=[FLOOR, WALL, thing], width=320, height=240)
+    seg = frame.segmentation
+    assert seg is not None and (seg == 1).sum() > 300
+    before = _proposer().detect(frame, [])  # (the split is off by default, docs/perception.md)
+    assert _best(before, seg == 1)[0] < 0.5
+    after = _proposer(split_panels=True).detect(frame, [])
+    assert _best(after, seg == 1)[0] > 0.7
+    assert not any((p.mask & (seg < 0)).sum() > 0.5 * p.mask.sum() for p in after if p.mask is not None)
+
+
+def test_a_wall_alone_is_not_split_into_pieces() -> None:
+    frame, _ = synthetic_frame(boxes=[FLOOR, WALL], width=320, height=240)
+    P = point_map(frame.depth, frame.intrinsics.fx, frame.intrinsics.fy, frame.intrinsics.cx, frame.intrinsics.cy,
+                  np.asarray(frame.T_world_cam))
+    wall = (frame.depth > 0) & (P[..., 2] > 0.05)
+    assert wall.sum() > 5000
+    box = mask_bbox(wall)
+    assert box is not None
+    assert split_at_vertical_planes(P, normals_from_points(P), wall, box, min_pixels=60) == []
+
+
+def test_the_top_of_a_box_lying_on_a_table_is_not_a_board_of_the_table() -> None:
+    table = (np.array([0.0, 0.0]), np.array([1.2, 0.7]), 0.72)
+    box_top = (np.array([0.4, 0.3]), np.array([0.68, 0.49]), 0.79)
+    assert board_members([0, 1], [table, box_top]) == [0]
+    # a shelf's boards have the same width, so every one is a board whatever its height
+    shelf = [(np.array([0.0, 0.0]), np.array([0.8, 0.3]), z) for z in (0.05, 0.4, 0.8)]
+    assert board_members([0, 1, 2], shelf) == [0, 1, 2]
