@@ -107,6 +107,20 @@ def median_normal(normals: np.ndarray) -> np.ndarray | None:
     return None if norm < 1e-6 else n / norm
 
 
+def vertical_median_plane(P: np.ndarray, N: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """(n, d) of a piece's points ``P`` and normals ``N``: their median normal n when it is a vertical surface's
+    (|n_z| < VERT_NORMAL_Z) and the median offset d of n . x; None when it is degenerate or not vertical."""
+    n = median_normal(N)
+    if n is None or abs(n[2]) >= VERT_NORMAL_Z:
+        return None
+    return n, float(np.median(P @ n))
+
+
+def planar_by_distance(P: np.ndarray, n: np.ndarray, d: float) -> bool:
+    """Whether >= PLANAR_SHARE of the points ``P`` lie within PLANE_TOL_M of the plane n . x = d."""
+    return bool((np.abs(P @ n - d) < PLANE_TOL_M).mean() >= PLANAR_SHARE)
+
+
 def piece_rows(A: np.ndarray, piece: np.ndarray, box: tuple[int, int, int, int] | None) -> np.ndarray:
     """``A[piece]`` for an (H, W, ...) array and an (H, W) mask, indexing only the window ``box`` (x0, y0, x1, y1)
     when given (it must hold every pixel of ``piece``): the same rows in the same order."""
@@ -130,17 +144,15 @@ def vertical_plane_fragment(P: np.ndarray, N: np.ndarray, valid: np.ndarray, pie
     is indexed for the piece's own points (the same points in the same order, without a pass over the frame).
     Class-agnostic: it asks only whether the piece belongs to a large flat wall."""
     Np, Pp = piece_rows(N, piece, box), piece_rows(P, piece, box)
-    n = median_normal(Np)
-    if n is None:
+    plane = vertical_median_plane(Pp, Np)
+    if plane is None:
         return False
-    if abs(n[2]) >= VERT_NORMAL_Z:
-        return False
-    d = float(np.median(Pp @ n))
+    n, d = plane
     if refine:
         # Planar by distance, not by normals: a wall piece at the floor or by a corner has mixed normals along
         # that edge (central differences across it) though its points lie on the wall (issue 14: 29 of the 68
         # room-background predictions on train failed the normal test).
-        if (np.abs(Pp @ n - d) < PLANE_TOL_M).mean() < PLANAR_SHARE:
+        if not planar_by_distance(Pp, n, d):
             return False
     elif (np.abs(Np @ n) > COPLANAR_COS).mean() < PLANAR_SHARE:
         return False

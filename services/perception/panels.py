@@ -6,7 +6,7 @@ it (issue 14: 206 of the 1,580 objects of the train frames, ``bench/segmentation
 the pixels of its largest vertical planes (a panel or wall: many pixels with horizontal normals on one plane), up
 to MAX_PLANES of them, and what stays connected and blob-like after a morphological opening (slivers along a
 panel's edges do not survive it) is returned as candidate pieces. Class-agnostic: only the geometry is read. A
-box seen only face-on against a panel is itself flat and stays lost (``vertical_planar``, PART_MIN_EXTENT_M). On
+box seen only face-on against a panel is itself flat and stays lost (PART_MIN_EXTENT_M, ``planar_by_distance``). On
 the train frames (``bench/perception.py --eval-frames``): object recall 0.627 -> 0.712 (of 1,580), precision
 0.889 -> 0.877, furniture recall 0.918 either way; +7 ms per frame. Off by default (``split_panels``): it lowered
 SCOUT's closed loop on the train scenes (docs/perception.md, "Objects against panels").
@@ -19,7 +19,13 @@ import math
 import cv2
 import numpy as np
 
-from .depth_geometry import COPLANAR_COS, PLANAR_SHARE, PLANE_TOL_M, VERT_NORMAL_Z, median_normal
+from .depth_geometry import (
+    COPLANAR_COS,
+    PLANE_TOL_M,
+    VERT_NORMAL_Z,
+    planar_by_distance,
+    vertical_median_plane,
+)
 
 MAX_PLANES = 2
 AZIMUTH_BINS = 72  # 2.5 degree bins of the normal's direction folded to [0, pi): n and -n are one plane direction
@@ -75,7 +81,7 @@ def split_at_vertical_planes(P: np.ndarray, N: np.ndarray, piece: np.ndarray, bo
     """Full-frame masks of the parts of ``piece`` (an (H, W) mask inside ``box`` = (x0, y0, x1, y1)) left when the
     pixels on its largest vertical planes (>= MIN_PLANE_PX each, within PLANE_TOL_M with a parallel normal) are
     removed, opened with an OPEN_PX square, 4-connected, each >= ``min_pixels``, object-sized (PART_MIN_EXTENT_M
-    to PART_MAX_EXTENT_M) and not itself a vertical plane (``vertical_planar``); [] when it holds no such plane.
+    to PART_MAX_EXTENT_M) and not itself a vertical plane (``planar_by_distance``); [] when it holds no such plane.
     All of it runs on every 2nd pixel in each direction (a quarter of the cost; these pieces are large), and a part
     is the piece's pixels in the 2 x 2 blocks of its half-resolution pixels."""
     x0, y0, x1, y1 = box
@@ -109,7 +115,8 @@ def split_at_vertical_planes(P: np.ndarray, N: np.ndarray, piece: np.ndarray, bo
         lo, hi = np.percentile(pts, [2, 98], axis=0)
         if np.any(hi - lo > PART_MAX_EXTENT_M) or np.any(hi - lo < PART_MIN_EXTENT_M):
             continue
-        if vertical_planar(pts, Nw[part]):
+        plane = vertical_median_plane(pts, Nw[part])
+        if plane is not None and planar_by_distance(pts, *plane):
             continue  # one more panel piece (a side panel seen from inside the compartment), not an object
         full = np.repeat(np.repeat(part, 2, axis=0), 2, axis=1)[: y1 - y0, : x1 - x0] & piece[y0:y1, x0:x1]
         if int(full.sum()) < min_pixels:
@@ -119,12 +126,3 @@ def split_at_vertical_planes(P: np.ndarray, N: np.ndarray, piece: np.ndarray, bo
         out.append(mask)
     return out
 
-
-def vertical_planar(P: np.ndarray, N: np.ndarray) -> bool:
-    """Whether (k, 3) points with normals ``N`` lie on one vertical plane: their median normal is a vertical
-    surface's and >= PLANAR_SHARE of the points are within PLANE_TOL_M of the plane through their median."""
-    n = median_normal(N)
-    if n is None or abs(float(n[2])) >= VERT_NORMAL_Z:
-        return False
-    dist = P @ n
-    return bool((np.abs(dist - np.median(dist)) < PLANE_TOL_M).mean() >= PLANAR_SHARE)

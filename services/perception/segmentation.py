@@ -135,13 +135,15 @@ class DepthProposer:
             x, y, w, h = (int(stats[c, i]) for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
                                                       cv2.CC_STAT_HEIGHT))
             sub = comp[y: y + h, x: x + w] == c
+            too_large = self._too_large(P[y: y + h, x: x + w][sub])
+            if too_large and not self.split_panels:
+                continue
             mask = np.zeros_like(valid)
             mask[y: y + h, x: x + w] = sub
             pieces = [(mask, (x, y, x + w, y + h))]
-            if self._too_large(P[y: y + h, x: x + w][sub]):
+            if too_large:
                 # too large for an object: a panel or wall, maybe with objects standing against it (panels.py)
-                parts = split_at_vertical_planes(P, N, mask, (x, y, x + w, y + h), min_pixels=self.min_mask_pixels) \
-                    if self.split_panels else []
+                parts = split_at_vertical_planes(P, N, mask, (x, y, x + w, y + h), min_pixels=self.min_mask_pixels)
                 pieces = [(m, b) for m in parts if (b := mask_bbox(m)) is not None]
             for piece, box in pieces:
                 if self.drop_wall_fragments and vertical_plane_fragment(
