@@ -38,8 +38,6 @@ def test_mission_over_the_bus_converges_with_a_fake_sim_and_graph(bus: LoopbackB
                                                   "SCOUT_GOAL_TIMEOUT_S": "10"})
     try:
         assert not client.wait_for_services(["planner"], timeout_s=30), proc.log_text()
-        # Garbage on the command key is rejected, not fatal.
-        client.session.put(client.key(K.MISSION_COMMAND), b"\x00not msgpack")
         # The planner's subscriptions come up just after its liveliness token: repeat the start until it is heard.
         started = False
         for _ in range(10):
@@ -48,6 +46,9 @@ def test_mission_over_the_bus_converges_with_a_fake_sim_and_graph(bus: LoopbackB
                 started = True
                 break
         assert started, proc.log_text()
+        # Garbage on the command key is rejected, not fatal (sent once the command subscription is known to be up:
+        # sent before it, right after the liveliness token, it was sometimes never received)
+        client.session.put(client.key(K.MISSION_COMMAND), b"\x00not msgpack")
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline and not any(s.done for s in statuses):
             try:
@@ -68,8 +69,11 @@ def test_mission_over_the_bus_converges_with_a_fake_sim_and_graph(bus: LoopbackB
         assert steps[-1].mean_entropy < steps[0].mean_entropy and final.max_entropy < 0.7
         assert all(s.goal is not None and "S_final" in s.goal.scores for s in steps if s.step > 0)
         assert proc.alive()
-        stats = client.get_stats("planner")
-        assert stats is not None and stats.counters.get(f"rejected.{K.MISSION_COMMAND}", 0) >= 1
+        def rejected() -> bool:
+            stats = client.get_stats("planner")
+            return stats is not None and stats.counters.get(f"rejected.{K.MISSION_COMMAND}", 0) >= 1
+
+        assert wait_until(rejected, timeout_s=5.0), client.get_stats("planner")
     finally:
         rc = proc.stop()
     assert rc == 0, proc.log_text()[-3000:]
